@@ -1,0 +1,136 @@
+"""The native vector env: Gymnasium's vector API, equal to N single envs, and SB3's adapter."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import viable_marine_env  # noqa: F401
+from viable_marine_env import ViableMarineVectorEnv
+from viable_marine_env._ops import compiled_scalar_ops
+
+ACCELERATIONS = [False] + ([True] if compiled_scalar_ops() is not None else [])
+
+
+def _compare_infos(info_vec, info_sync, where):
+    assert set(info_vec) == set(info_sync), (where, set(info_vec) ^ set(info_sync))
+    for key, expected in info_sync.items():
+        value = info_vec[key]
+        if isinstance(expected, dict):
+            _compare_infos(value, expected, (where, key))
+            continue
+        assert value.shape == expected.shape and value.dtype == expected.dtype, (where, key)
+        if expected.dtype == object:
+            for a, b in zip(value, expected):
+                assert (a is None and b is None) or np.allclose(a, b, atol=1e-6), (where, key)
+        else:
+            np.testing.assert_allclose(value.astype(float), expected.astype(float), atol=1e-9, err_msg=str((where, key)))
+
+
+@pytest.mark.parametrize("accelerate", ACCELERATIONS)
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("num_envs, kwargs", [(6, {"horizon": 3.0}), (5, {"current": "random", "horizon": 4.0}),
+                                               (1, {"horizon": 1.0}), (4, {"action_type": "thrust", "horizon": 2.0})])
+def test_vector_env_equals_n_single_envs(accelerate, mode, num_envs, kwargs):
+    """Same seeds and actions: states to 1e-9, and the same rewards, flags and infos as SyncVectorEnv."""
+    vec = gym.make_vec("ViableMarine-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
+                       autoreset_mode=mode, accelerate=accelerate, **kwargs)
+    assert isinstance(vec.unwrapped, ViableMarineVectorEnv)
+    sync = SyncVectorEnv([lambda: gym.make("ViableMarine-v0", **kwargs) for _ in range(num_envs)], autoreset_mode=mode)
+    obs_v, info_v = vec.reset(seed=11)
+    obs_s, info_s = sync.reset(seed=11)
+    np.testing.assert_allclose(obs_v, obs_s, atol=1e-6)
+    _compare_infos(info_v, info_s, "reset")
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for t in range(160):
+        actions = rng.uniform(-1.1, 1.1, (num_envs, 2)).astype(np.float32)
+        out_v, out_s = vec.step(actions), sync.step(actions)
+        states_s = np.array([e.unwrapped.state for e in sync.envs])
+        np.testing.assert_allclose(vec.unwrapped.state, states_s, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(out_v[0], out_s[0], atol=1e-6)
+        np.testing.assert_allclose(out_v[1], out_s[1], atol=1e-9)
+        np.testing.assert_array_equal(out_v[2], out_s[2])
+        np.testing.assert_array_equal(out_v[3], out_s[3])
+        _compare_infos(out_v[4], out_s[4], t)
+        episodes += int(np.sum(out_v[2] | out_v[3]))
+    assert episodes >= num_envs  # autoresets happened
+
+
+def test_spaces_metadata_and_bad_input():
+    vec = gym.make_vec("ViableMarine-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    assert vec.single_action_space == gym.spaces.Box(-1, 1, (2,), np.float32)
+    assert vec.action_space.shape == (3, 2) and vec.observation_space.shape == (3, 18)
+    assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    obs, info = vec.reset(seed=0)
+    assert obs in vec.observation_space
+    before = vec.unwrapped.state
+    actions = np.zeros((3, 2), np.float32)
+    actions[1, 0] = np.nan
+    with pytest.raises(ValueError, match=r"envs \[1\].*finite"):
+        vec.step(actions)
+    np.testing.assert_array_equal(vec.unwrapped.state, before)
+    with pytest.raises(ValueError, match="shape"):
+        vec.step(np.zeros((2, 2), np.float32))
+    with pytest.raises(ValueError, match="num_envs"):
+        ViableMarineVectorEnv(0)
+
+
+def test_numpy_and_compiled_paths_agree():
+    if len(ACCELERATIONS) < 2:
+        pytest.skip("numba is not installed")
+    a = ViableMarineVectorEnv(64, accelerate=False, current="random")
+    b = ViableMarineVectorEnv(64, accelerate=True, current="random")
+    a.reset(seed=4), b.reset(seed=4)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        actions = rng.uniform(-1, 1, (64, 2))
+        ra, rb = a.step(actions), b.step(actions)
+        np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ra[1], rb[1], atol=1e-10)
+
+
+def test_autoreset_disabled_with_a_reset_mask():
+    vec = ViableMarineVectorEnv(2, autoreset_mode="Disabled", horizon=0.1)
+    vec.reset(seed=0)
+    vec.step(np.zeros((2, 2)))
+    _, _, _, truncated, _ = vec.step(np.zeros((2, 2)))
+    assert truncated.all()
+    with pytest.raises(RuntimeError, match="reset_mask"):
+        vec.step(np.zeros((2, 2)))
+    vec.reset(options={"reset_mask": np.array([True, True])})
+    vec.step(np.zeros((2, 2)))
+
+
+def test_gymnasium_vector_wrappers_work():
+    from gymnasium.wrappers.vector import RecordEpisodeStatistics
+
+    vec = RecordEpisodeStatistics(gym.make_vec("ViableMarine-v0", num_envs=4, vectorization_mode="vector_entry_point",
+                                               horizon=1.0))
+    vec.reset(seed=0)
+    finished = 0
+    for _ in range(25):
+        _, _, _, _, info = vec.step(vec.action_space.sample())
+        if "episode" in info:
+            finished += int(info["_episode"].sum())
+    assert finished >= 4
+
+
+def test_sb3_adapter_trains_ppo_and_reports_episodes():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from viable_marine_env.sb3 import SB3VecEnv
+
+    venv = VecMonitor(SB3VecEnv(8, horizon=2.0), info_keywords=("episode_cost", "is_success"))
+    venv.seed(3)
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=512)
+    obs = venv.reset()
+    assert obs.shape == (8, 18)
+    finished = []
+    for _ in range(45):
+        obs, reward, done, infos = venv.step(np.zeros((8, 2), np.float32))
+        finished += [i for i, d in zip(infos, done) if d]
+    assert finished and all("terminal_observation" in i and "episode" in i for i in finished)
+    assert all(i["TimeLimit.truncated"] for i in finished if i["episode_cost"] == 0)

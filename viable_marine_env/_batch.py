@@ -1,0 +1,51 @@
+"""Compiled batch step of the native vector env (used when numba is installed).
+
+A loop over the N vehicles, compiled by numba, calls the same scalar kernels as the single env
+(:mod:`simulator`, :mod:`task`) and writes the results into arrays: no temporaries and no Python per
+env. Without numba the vector env runs the kernels on numpy arrays instead; both paths give the
+same numbers (tests/test_vector_env.py checks it).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .task import OBSERVATION_HIGH
+
+
+def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callable:
+    """Build ``batch(S, a0, a1, cx, cy, obs, cons, out) -> None`` from compiled scalar kernels.
+
+    ``S`` (6, N) is updated in place; ``obs`` (N, 18) float32, ``cons`` (N, 5) and ``out`` (N, 6):
+    ``f_p, f_st, saturated, worst_c, goal_distance, in_goal`` are filled.
+    """
+    high = OBSERVATION_HIGH.copy()
+
+    def batch(S, a0, a1, cx, cy, obs, cons, out):
+        n = S.shape[1]
+        n_obs = high.shape[0]
+        for i in range(n):
+            s, f_p, f_st, saturated, worst_c = step(S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i],
+                                                    a0[i], a1[i], cx[i], cy[i])
+            for k in range(6):
+                S[k, i] = s[k]
+            entries, c, max_c, goal_distance, in_goal = evaluate(s[0], s[1], s[2], s[3], s[4], s[5], cx[i], cy[i])
+            for k in range(n_obs):
+                value = entries[k]
+                obs[i, k] = min(max(value, -high[k]), high[k])
+            for k in range(5):
+                cons[i, k] = c[k]
+            out[i, 0] = f_p
+            out[i, 1] = f_st
+            out[i, 2] = 1.0 if saturated else 0.0
+            out[i, 3] = worst_c
+            out[i, 4] = goal_distance
+            out[i, 5] = 1.0 if in_goal else 0.0
+
+    return jit(batch)
+
+
+def empty_outputs(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.empty((n, len(OBSERVATION_HIGH)), np.float32), np.empty((n, 5)), np.empty((n, 6))

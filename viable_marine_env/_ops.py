@@ -1,0 +1,86 @@
+"""Elementwise math for the kernels: one source of equations, run on floats or on numpy arrays.
+
+The single env steps one vehicle with floats (``math`` is ~20x faster than numpy on scalars); the
+native vector env steps N vehicles with numpy arrays. Both call kernels built by the ``make_*``
+factories of :mod:`dynamics`, :mod:`thrusters`, :mod:`autopilot`, :mod:`viability` and :mod:`task`
+with one of the namespaces below, so the physics is written once. Each factory passes what it builds
+through ``ops.jit``: the identity, or ``numba.njit`` for the compiled scalar namespace (numba is an
+optional accelerator of the single env; without it the same code runs as plain Python).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from functools import lru_cache
+from types import SimpleNamespace
+
+import numpy as np
+
+
+def _clip_scalar(value: float, low: float, high: float) -> float:
+    return low if value < low else (high if value > high else value)
+
+
+def _clip_array(value: np.ndarray, low: float, high: float) -> np.ndarray:
+    return np.minimum(np.maximum(value, low), high)
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _sincos_scalar(angle: float) -> tuple[float, float]:
+    return math.sin(angle), math.cos(angle)
+
+
+def _sincos_array(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # numpy's float64 sin and cos cost ~3x its tan here; the half-angle form needs one tan and is
+    # exact to a few ulps (t = tan(angle/2) is large only near +-pi, where the forms stay accurate)
+    t = np.tan(0.5 * angle)
+    t2 = t * t
+    inv = 1.0 / (1.0 + t2)
+    return 2.0 * t * inv, (1.0 - t2) * inv
+
+
+def _wrap_scalar(angle: float) -> float:
+    return angle + _TWO_PI * math.floor((math.pi - angle) / _TWO_PI)
+
+
+def _wrap_array(angle: np.ndarray) -> np.ndarray:
+    # to (-pi, pi]; floor is ~20x cheaper than np.mod on this kind of machine
+    return angle + _TWO_PI * np.floor((np.pi - angle) / _TWO_PI)
+
+
+def _no_jit(function):
+    return function
+
+
+SCALAR = SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, sincos=_sincos_scalar, clip=_clip_scalar,
+                         wrap=_wrap_scalar, maximum=max, atan2=math.atan2, hypot=math.hypot, jit=_no_jit,
+                         name="scalar")
+ARRAY = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, sincos=_sincos_array, clip=_clip_array,
+                        wrap=_wrap_array, maximum=np.maximum, atan2=np.arctan2, hypot=np.hypot, jit=_no_jit,
+                        name="array")
+
+
+@lru_cache(maxsize=1)
+def compiled_scalar_ops() -> SimpleNamespace | None:
+    """The scalar namespace compiled by numba (an optional accelerator), or None without numba.
+
+    Set the environment variable ``VIABLE_MARINE_JIT=0`` to use the pure-Python scalar path.
+    """
+    if os.environ.get("VIABLE_MARINE_JIT", "1") == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+    jit = numba.njit(cache=False)
+    return SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, sincos=jit(_sincos_scalar),
+                           clip=jit(_clip_scalar), wrap=jit(_wrap_scalar), maximum=max, atan2=math.atan2,
+                           hypot=math.hypot, jit=jit, name="numba")
+
+
+def best_scalar_ops() -> SimpleNamespace:
+    """Compiled scalar math when numba is installed, else pure Python (same equations, same results)."""
+    return compiled_scalar_ops() or SCALAR

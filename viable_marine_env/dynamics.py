@@ -1,0 +1,168 @@
+"""Vehicle dynamics, eq. (27) (eq. (13) when there is no current), and fixed-step RK4.
+
+State ``s = [x, y, psi, u_r, v_r, r]``: pose in the global frame G centred on the target, velocities
+relative to the water in the body frame B. Generalised forces ``tau = [tau_u, tau_r]``. The current
+is irrotational, of speed ``V_c`` and direction ``beta_c`` in G, and enters the kinematics only
+(27a)-(27b); it is held constant over an integration step.
+
+Every function takes one state ``(6,)`` or a batch ``(N, 6)`` and returns the same shape.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Callable
+
+import numpy as np
+
+from . import _ops
+from .params import VehicleParams
+
+__all__ = ["state_derivative", "rk4_step", "kinetic_energy", "current_velocity", "make_derivative", "make_rk4"]
+
+Derivative = Callable[..., tuple]
+
+
+def make_derivative(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Derivative:
+    """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy) -> (x', y', psi', u', v', r')``, eq. (27).
+
+    ``(cx, cy) = V_c (cos beta_c, sin beta_c)`` is the current's velocity in G. The Coriolis terms
+    ``+m22 v r``, ``-m11 u r`` and ``(m11 - m22) u v`` exchange kinetic energy and create none.
+    ``still_water=True`` builds eq. (13) (the current is ignored: two array additions fewer).
+    """
+    sincos = ops.sincos
+    m11, m22, m33 = params.m11, params.m22, params.m33
+    X_u, X_uu, Y_v, Y_vv, N_r, N_rr = params.X_u, params.X_uu, params.Y_v, params.Y_vv, params.N_r, params.N_rr
+    dm = m11 - m22
+    i11, i22, i33 = 1.0 / m11, 1.0 / m22, 1.0 / m33
+
+    def derivative(x, y, psi, u, v, r, tau_u, tau_r, cx, cy):
+        s, c = sincos(psi)
+        return (
+            u * c - v * s + cx,  # (27a)
+            u * s + v * c + cy,  # (27b)
+            r,  # (27c)
+            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) * i11,  # (27d)
+            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) * i22,  # (27e)
+            (dm * u * v + N_r * r + N_rr * abs(r) * r + tau_r) * i33,  # (27f)
+        )
+
+    def derivative_still_water(x, y, psi, u, v, r, tau_u, tau_r, cx, cy):
+        s, c = sincos(psi)
+        return (
+            u * c - v * s,  # (13a)
+            u * s + v * c,  # (13b)
+            r,  # (13c)
+            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) * i11,  # (13d)
+            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) * i22,  # (13e)
+            (dm * u * v + N_r * r + N_rr * abs(r) * r + tau_r) * i33,  # (13f)
+        )
+
+    return ops.jit(derivative_still_water if still_water else derivative)
+
+
+def make_rk4(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
+    """Build one classical RK4 step of length ``h`` of eq. (27) with ``tau`` and the current held."""
+    f = make_derivative(params, ops, still_water)
+
+    def rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h):
+        h2 = 0.5 * h
+        ax, ay, ap, au, av, ar = f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy)
+        bx, by, bp, bu, bv, br = f(x + h2 * ax, y + h2 * ay, psi + h2 * ap, u + h2 * au, v + h2 * av, r + h2 * ar,
+                                   tau_u, tau_r, cx, cy)
+        cx_, cy_, cp, cu, cv, cr = f(x + h2 * bx, y + h2 * by, psi + h2 * bp, u + h2 * bu, v + h2 * bv,
+                                     r + h2 * br, tau_u, tau_r, cx, cy)
+        dx, dy, dp, du, dv, dr = f(x + h * cx_, y + h * cy_, psi + h * cp, u + h * cu, v + h * cv, r + h * cr,
+                                   tau_u, tau_r, cx, cy)
+        h6 = h / 6.0
+        return (
+            x + h6 * (ax + 2.0 * (bx + cx_) + dx),
+            y + h6 * (ay + 2.0 * (by + cy_) + dy),
+            psi + h6 * (ap + 2.0 * (bp + cp) + dp),
+            u + h6 * (au + 2.0 * (bu + cu) + du),
+            v + h6 * (av + 2.0 * (bv + cv) + dv),
+            r + h6 * (ar + 2.0 * (br + cr) + dr),
+        )
+
+    return ops.jit(rk4)
+
+
+@lru_cache(maxsize=32)
+def _array_kernels(params: VehicleParams) -> tuple[Derivative, Callable[..., tuple]]:
+    return make_derivative(params), make_rk4(params)
+
+
+def current_velocity(current, n: int | None = None) -> tuple:
+    """Velocity ``(cx, cy)`` in G of a current given as ``None`` or ``(V_c, beta_c)``.
+
+    ``V_c`` and ``beta_c`` may be scalars or arrays of shape (N,).
+    """
+    if current is None:
+        return 0.0, 0.0
+    speed, direction = current
+    speed = np.asarray(speed, dtype=float)
+    direction = np.asarray(direction, dtype=float)
+    if not (np.all(np.isfinite(speed)) and np.all(np.isfinite(direction))):
+        raise ValueError(f"current={current!r} is not allowed: V_c and beta_c must be finite")
+    if np.any(speed < 0):
+        raise ValueError(f"current={current!r} is not allowed: the speed V_c must be >= 0 m/s")
+    return speed * np.cos(direction), speed * np.sin(direction)
+
+
+def _as_batch(state, tau):
+    state = np.asarray(state, dtype=float)
+    tau = np.asarray(tau, dtype=float)
+    if state.shape[-1:] != (6,) or state.ndim > 2:
+        raise ValueError(f"state must have shape (6,) or (N, 6), got {state.shape}")
+    if tau.shape[-1:] != (2,) or tau.ndim > 2:
+        raise ValueError(f"tau must have shape (2,) or (N, 2), got {tau.shape}")
+    return state, tau
+
+
+def state_derivative(state, tau, params: VehicleParams = VehicleParams(), current=None) -> np.ndarray:
+    """Time derivative of the state, eq. (27) ((13) when ``current`` is None).
+
+    :param state: ``[x, y, psi, u_r, v_r, r]``, shape (6,) or (N, 6)
+    :param tau: ``[tau_u, tau_r]`` in N and N m, shape (2,) or (N, 2)
+    :param params: the vehicle
+    :param current: ``None`` or ``(V_c, beta_c)`` (scalars or arrays of shape (N,))
+    :return: the derivative, with the shape of ``state``
+    """
+    state, tau = _as_batch(state, tau)
+    f, _ = _array_kernels(params)
+    cx, cy = current_velocity(current)
+    out = f(*np.moveaxis(state, -1, 0), tau[..., 0], tau[..., 1], cx, cy)
+    return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+
+def rk4_step(state, tau, dt: float, params: VehicleParams = VehicleParams(), current=None,
+             substeps: int = 1) -> np.ndarray:
+    """Integrate eq. (27) over ``dt`` with ``tau`` and the current held, by ``substeps`` RK4 steps.
+
+    :param state: shape (6,) or (N, 6)
+    :param tau: shape (2,) or (N, 2), held over the step (zero-order hold)
+    :param dt: length of the step [s], > 0
+    :param params: the vehicle
+    :param current: ``None`` or ``(V_c, beta_c)``
+    :param substeps: number of RK4 steps, >= 1
+    :return: the state after ``dt``, with the shape of ``state``
+    """
+    if not dt > 0:
+        raise ValueError(f"dt={dt!r} is not allowed: dt must be > 0 s")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps={substeps!r} is not allowed: substeps must be an integer >= 1")
+    state, tau = _as_batch(state, tau)
+    _, rk4 = _array_kernels(params)
+    cx, cy = current_velocity(current)
+    h = dt / substeps
+    s = tuple(np.moveaxis(state, -1, 0))
+    for _ in range(int(substeps)):
+        s = rk4(*s, tau[..., 0], tau[..., 1], cx, cy, h)
+    return np.stack(np.broadcast_arrays(*s), axis=-1)
+
+
+def kinetic_energy(state, params: VehicleParams = VehicleParams()) -> np.ndarray:
+    """Kinetic energy ``(m11 u^2 + m22 v^2 + m33 r^2) / 2`` of the relative motion [J]."""
+    state = np.asarray(state, dtype=float)
+    u, v, r = state[..., 3], state[..., 4], state[..., 5]
+    return 0.5 * (params.m11 * u * u + params.m22 * v * v + params.m33 * r * r)

@@ -1,0 +1,77 @@
+"""Stable-Baselines3 adapter of the native vector env (needs ``stable-baselines3``; the env does not)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from .vector_env import EPISODE_KEYS, ViableMarineVectorEnv
+
+__all__ = ["SB3VecEnv"]
+
+
+class SB3VecEnv(VecEnv):
+    """Stable-Baselines3 ``VecEnv`` over :class:`ViableMarineVectorEnv` (SB3's reset-at-done semantics).
+
+    SB3 does not accept a Gymnasium ``VectorEnv``; this runs the native vector env with ``SAME_STEP``
+    autoreset and speaks SB3's protocol: a finished sub-env's last observation is in
+    ``infos[i]["terminal_observation"]``, ``infos[i]["TimeLimit.truncated"]`` tells a horizon cut from
+    a termination, and a finished episode's info carries ``is_success`` and the episode totals
+    (``episode_cost``, ``episode_violations``, ...) for ``VecMonitor(info_keywords=...)``. Every
+    step's info has the safety ``cost``.
+
+    :param num_envs: number of sub-envs
+    :param kwargs: the arguments of :class:`~viable_marine_env.env.ViableMarineEnv`
+    """
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any):
+        self.venv = ViableMarineVectorEnv(num_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+        super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)
+        self._actions: np.ndarray | None = None
+
+    def reset(self):
+        seed = None if all(s is None for s in self._seeds) else list(self._seeds)
+        obs, _ = self.venv.reset(seed=seed, options=self._options[0] if self._options else None)
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        obs, reward, terminated, truncated, info = self.venv.step(self._actions)
+        done = terminated | truncated
+        infos: list[dict[str, Any]] = [{"cost": c} for c in info["cost"].tolist()]
+        if done.any():
+            final = info["final_info"]
+            for i in np.flatnonzero(done):
+                entry = infos[i]
+                entry["terminal_observation"] = info["final_obs"][i]
+                entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                entry["is_success"] = bool(final["episode_success"][i])
+                for key in EPISODE_KEYS:
+                    entry[key] = final[key][i].item()
+        return obs, reward.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self.venv, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        method = getattr(self.venv, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self):
+        return [None] * self.num_envs

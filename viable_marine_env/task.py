@@ -1,0 +1,70 @@
+"""The task seen by a policy: observation vector, goal set G and distance to G (floats or arrays).
+
+G is the paper's goal set (Section 5.3): poses on the circle C of radius ``d`` around the target,
+facing the target. A pose is in G when ``| ||r|| - d | <= goal_tolerance`` and the heading error to
+the line of sight ``|wrap(psi - phi_t)| <= heading_tolerance``, ``phi_t = atan2(-y, -x)``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from . import _ops
+from .params import SensorParams, TaskParams
+from .viability import make_constraint_kernel
+
+__all__ = ["OBSERVATION_NAMES", "OBSERVATION_HIGH", "make_task_kernel", "decode_observation"]
+
+#: meaning of each entry of the observation vector
+OBSERVATION_NAMES = (
+    "x", "y", "sin_psi", "cos_psi",  # pose relative to the target (the origin of G)
+    "x_minus_x_d", "y_minus_y_d",  # position relative to the nominal goal eta_d
+    "range_error",  # ||r|| - d: signed distance to the goal circle C
+    "heading_error",  # wrap(psi - phi_t): heading relative to the line of sight to the target
+    "u_r", "v_r", "r",  # velocities relative to the water, body frame
+    "x_dot", "y_dot",  # velocity over ground in G (a DVL's bottom track)
+    "c1", "c2", "c3", "c4", "c5",  # the constraints of K (clipped)
+)
+_HIGH = {"x": 5.0, "y": 5.0, "sin_psi": 1.0, "cos_psi": 1.0, "x_minus_x_d": 10.0, "y_minus_y_d": 10.0,
+         "range_error": 10.0, "heading_error": np.pi, "u_r": 2.0, "v_r": 2.0, "r": 5.0, "x_dot": 2.0,
+         "y_dot": 2.0, "c1": 5.0, "c2": 5.0, "c3": 5.0, "c4": 5.0, "c5": 5.0}
+#: the observation is clipped to [-OBSERVATION_HIGH, OBSERVATION_HIGH] (never reached inside K)
+OBSERVATION_HIGH = np.array([_HIGH[name] for name in OBSERVATION_NAMES], dtype=np.float64)
+
+
+def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: float, heading_weight: float,
+                     ops=_ops.ARRAY) -> Callable[..., tuple]:
+    """Build ``evaluate(x, y, psi, u, v, r, cx, cy) -> (obs_entries, c, max_c, goal_distance, in_goal)``.
+
+    ``goal_distance = | ||r|| - d | + heading_weight |heading_error|`` is the potential of the
+    progress reward; ``obs_entries`` is the tuple of :data:`OBSERVATION_NAMES` before clipping.
+    """
+    constraint_values = make_constraint_kernel(sensor, ops)
+    sincos, atan2, hypot, wrap, maximum = ops.sincos, ops.atan2, ops.hypot, ops.wrap, ops.maximum
+    x_d, y_d, _ = task.eta_d
+    d, heading_tolerance = task.d, task.heading_tolerance
+
+    def evaluate(x, y, psi, u, v, r, cx, cy):
+        s, c = sincos(psi)
+        cons = constraint_values(x, y, psi)
+        c1, c2, c3, c4, c5 = cons
+        max_c = maximum(maximum(maximum(c1, c2), maximum(c3, c4)), c5)
+        range_error = hypot(x, y) - d
+        heading_error = wrap(psi - atan2(-y, -x))
+        goal_distance = abs(range_error) + heading_weight * abs(heading_error)
+        in_goal = (abs(range_error) <= goal_tolerance) & (abs(heading_error) <= heading_tolerance)
+        obs = (x, y, s, c, x - x_d, y - y_d, range_error, heading_error, u, v, r,
+               u * c - v * s + cx, u * s + v * c + cy, c1, c2, c3, c4, c5)
+        return obs, cons, max_c, goal_distance, in_goal
+
+    return ops.jit(evaluate)
+
+
+def decode_observation(obs) -> dict[str, np.ndarray]:
+    """Name the entries of an observation (N, 18) or (18,), with the heading ``psi`` recovered."""
+    obs = np.asarray(obs, dtype=np.float64)
+    out = {name: obs[..., i] for i, name in enumerate(OBSERVATION_NAMES)}
+    out["psi"] = np.arctan2(out["sin_psi"], out["cos_psi"])
+    return out

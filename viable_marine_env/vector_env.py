@@ -1,0 +1,338 @@
+"""Native vector env of ``ViableMarine-v0``: N vehicles stepped by numpy, plus an adapter for SB3.
+
+``gym.make_vec("ViableMarine-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds
+:class:`ViableMarineVectorEnv`. It runs the same kernels as the single env on arrays of N (no Python
+loop over envs in the physics), and reproduces N single envs: ``reset(seed=s)`` seeds sub-env ``i``
+with ``s + i`` (the convention of ``SyncVectorEnv``), each sub-env draws its initial states and its
+current's noise from its own generator, and the infos carry the same keys, masks and values as
+``SyncVectorEnv`` of single envs. Autoreset follows Gymnasium (``NEXT_STEP`` by default,
+``SAME_STEP`` and ``DISABLED`` on request).
+
+:class:`viable_marine_env.sb3.SB3VecEnv` wraps it as a Stable-Baselines3 ``VecEnv`` (SB3 does not take
+Gymnasium vector envs).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from . import _ops
+from ._batch import empty_outputs, make_batch_step
+from .env import VIOLATION_TOLERANCE, EnvConfig
+from .task import OBSERVATION_HIGH
+
+__all__ = ["ViableMarineVectorEnv", "EPISODE_KEYS"]
+
+_STEP_KEYS = ("saturated", "thrust", "action_clipped", "current_speed", "current_direction")
+EPISODE_KEYS = ("episode_cost", "episode_violations", "episode_max_constraint", "episode_success",
+                 "time_to_goal", "episode_saturated_steps")
+
+
+def _zero_where_not(value: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return np.where(mask.reshape(mask.shape + (1,) * (value.ndim - 1)), value, np.zeros_like(value))
+
+
+class ViableMarineVectorEnv(VectorEnv):
+    """N independent ``ViableMarine-v0`` vehicles, batched.
+
+    :param num_envs: number of sub-envs
+    :param autoreset_mode: Gymnasium's ``AutoresetMode`` (or its value): ``NEXT_STEP`` (default),
+        ``SAME_STEP`` (final observation and info in ``info["final_obs"]``, ``info["final_info"]``)
+        or ``DISABLED`` (reset finished envs with ``reset(options={"reset_mask": mask})``)
+    :param render_mode: None or ``"rgb_array"`` (a tuple of frames, one per sub-env)
+    :param accelerate: step with the numba-compiled loop (default: when numba is installed) or with
+        numpy arrays (``False``); the two give the same numbers
+    :param kwargs: the arguments of :class:`~viable_marine_env.env.ViableMarineEnv`
+
+    ``state`` is the true state ``(N, 6)`` (float64).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 render_mode: str | None = None, accelerate: bool | None = None, **kwargs: Any):
+        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r} is not allowed: num_envs must be an integer >= 1")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode={render_mode!r} is not known for the vector env: use None or 'rgb_array'")
+        kwargs.pop("max_episode_steps", None)  # the horizon is the env's own argument (seconds)
+        self.config = cfg = EnvConfig(**kwargs)
+        self.num_envs = int(num_envs)
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode,
+                         "render_fps": int(round(1.0 / cfg.dt))}
+        self.render_mode = render_mode
+        self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.single_observation_space = spaces.Box(-OBSERVATION_HIGH.astype(np.float32),
+                                                   OBSERVATION_HIGH.astype(np.float32), dtype=np.float32)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._step_kernel, self._evaluate = cfg.kernels(_ops.ARRAY)
+        n = self.num_envs
+        compiled = _ops.compiled_scalar_ops() if accelerate in (None, True) else None
+        if accelerate and compiled is None:
+            raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
+        self._batch = None
+        if compiled is not None:
+            self._batch = make_batch_step(*cfg.kernels(compiled), compiled.jit)
+            self._batch_out = empty_outputs(n)
+        self.accelerated = self._batch is not None
+        self._S = np.zeros((6, n))
+        self._rngs: list[np.random.Generator] | None = None
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._goal_distance = np.zeros(n)
+        self._episode_cost = np.zeros(n)
+        self._episode_violations = np.zeros(n, dtype=np.int64)
+        self._episode_saturated = np.zeros(n, dtype=np.int64)
+        self._episode_max_c = np.zeros(n)
+        self._time_to_goal = np.full(n, math.inf)
+        self._speed = np.zeros(n)
+        self._direction = np.zeros(n)
+        self._noise = None
+        self._cx = self._cy = 0.0
+        self._prev_done = np.zeros(n, dtype=bool)
+        self._single_renderers = None
+
+    # -- properties ----------------------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> np.ndarray:
+        """The true states ``(N, 6)`` (a copy)."""
+        return self._S.T.copy()
+
+    @property
+    def current(self) -> tuple[np.ndarray, np.ndarray]:
+        """Speed and direction of each sub-env's current during the coming step."""
+        return self._speed.copy(), self._direction.copy()
+
+    # -- reset ---------------------------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
+        n = self.num_envs
+        if seed is None:
+            seeds: list = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed has {len(seeds)} entries for {n} envs")
+        if self._rngs is None:
+            self._rngs = [seeding.np_random(s)[0] for s in seeds]
+        else:
+            for i, s in enumerate(seeds):
+                if s is not None:
+                    self._rngs[i] = seeding.np_random(s)[0]
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        mask = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if mask.shape != (n,):
+            raise ValueError(f"options['reset_mask'] must have shape ({n},), got {mask.shape}")
+        states = options.get("state")
+        if states is not None:
+            states = np.broadcast_to(np.asarray(states, dtype=np.float64), (n, 6))
+        self._reset_envs(np.flatnonzero(mask), states)
+        self._prev_done[mask] = False
+        obs, cons, max_c, _, in_goal = self._evaluate(*self._S, self._cx, self._cy)
+        return self._observation(obs), self._reset_info(np.stack(cons, axis=1), max_c, in_goal, mask)
+
+    def _reset_envs(self, indices: np.ndarray, states: np.ndarray | None = None) -> None:
+        """Draw new episodes for the given sub-envs, each from its own generator (as a single env does)."""
+        cfg = self.config
+        varying = cfg.current.time_varying
+        if varying and self._noise is None:
+            self._noise = np.zeros((self.num_envs, cfg.max_episode_steps, 2))
+        rngs = [self._rngs[i] for i in indices]
+        self._S[:, indices] = cfg.initial_states(rngs, None if states is None else states[indices]).T
+        for i, rng in zip(indices, rngs):  # only the sub-envs that start an episode: rare next to the steps
+            self._speed[i], self._direction[i], noise = cfg.current.initial(rng, cfg.max_episode_steps)
+            if varying:
+                self._noise[i] = noise
+        if len(indices):
+            self._update_current_velocity()
+            idx = indices
+            self._steps[idx] = 0
+            self._episode_cost[idx] = 0.0
+            self._episode_violations[idx] = 0
+            self._episode_saturated[idx] = 0
+            _, _, max_c, goal_distance, in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+            self._goal_distance[idx] = goal_distance
+            self._episode_max_c[idx] = max_c
+            self._time_to_goal[idx] = np.where(in_goal, 0.0, math.inf)
+
+    def _cx_at(self, idx):
+        return self._cx if np.isscalar(self._cx) else self._cx[idx]
+
+    def _cy_at(self, idx):
+        return self._cy if np.isscalar(self._cy) else self._cy[idx]
+
+    def _update_current_velocity(self) -> None:
+        if self.config.current.delta_max == 0.0:
+            self._cx = self._cy = 0.0
+        else:
+            self._cx = self._speed * np.cos(self._direction)
+            self._cy = self._speed * np.sin(self._direction)
+
+    # -- step ----------------------------------------------------------------------------------------------------
+
+    def step(self, actions):
+        cfg = self.config
+        n = self.num_envs
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (n, 2):
+            raise ValueError(f"actions must have shape ({n}, 2), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+            raise ValueError(f"actions of envs {bad.tolist()} are not allowed: every entry must be finite "
+                             "(got NaN or inf)")
+        clipped = np.any(np.abs(a) > 1.0, axis=1)
+        if clipped.any():
+            if cfg.action_out_of_range == "raise":
+                raise ValueError(f"actions of envs {np.flatnonzero(clipped).tolist()} are not allowed: every "
+                                 "entry must be in [-1, 1]")
+            a = np.clip(a, -1.0, 1.0)
+        a0, a1 = a[:, 0].copy(), a[:, 1].copy()
+        autoreset = self._prev_done if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._prev_done.any():
+            raise RuntimeError(f"envs {np.flatnonzero(self._prev_done).tolist()} are done: reset them with "
+                               "reset(options={'reset_mask': mask}) (autoreset_mode=DISABLED)")
+
+        obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1)
+        self._steps += 1
+        info_speed, info_direction = self._speed.copy(), self._direction.copy()
+        if cfg.current.time_varying:
+            k = np.minimum(self._steps - 1, cfg.max_episode_steps - 1)
+            self._speed, self._direction = cfg.current.advance(self._speed, self._direction,
+                                                               self._noise[np.arange(n), k], cfg.dt)
+            self._update_current_velocity()
+
+        violation = worst_c > VIOLATION_TOLERANCE
+        cost = violation.astype(np.float64)
+        reward = cfg.reward(self._goal_distance, goal_distance, in_goal, a0, a1, violation)
+        self._goal_distance = goal_distance
+        t = self._steps * cfg.dt
+        self._episode_cost += cost
+        self._episode_violations += violation
+        self._episode_saturated += saturated
+        self._episode_max_c = np.maximum(self._episode_max_c, worst_c)
+        self._time_to_goal = np.where(in_goal & np.isinf(self._time_to_goal), t, self._time_to_goal)
+        terminated = (violation & cfg.terminate_on_violation) | (in_goal & cfg.terminate_on_success)
+        truncated = (self._steps >= cfg.max_episode_steps) & ~terminated
+        done = terminated | truncated
+        info = {"constraints": cons, "max_constraint": worst_c, "violation": violation, "cost": cost,
+                "success": in_goal, "saturated": saturated, "thrust": np.stack([f_p, f_st], 1),
+                "action_clipped": clipped, "current_speed": info_speed, "current_direction": info_direction,
+                "time": t.astype(np.float64)}
+        for key in list(info):
+            info[f"_{key}"] = np.ones(n, dtype=bool)
+        episode = {"episode_cost": self._episode_cost.copy(), "episode_violations": self._episode_violations.copy(),
+                   "episode_max_constraint": self._episode_max_c.copy(), "episode_success": in_goal.copy(),
+                   "time_to_goal": self._time_to_goal.copy(),
+                   "episode_saturated_steps": self._episode_saturated.copy()}
+        ended = done & ~autoreset  # autoreset envs were simulated from a finished state: discard them
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
+            # as SyncVectorEnv builds it: entries of the envs that did not end are zero and masked out
+            final_info = {key: (value & ended if key.startswith("_") else _zero_where_not(value, ended))
+                          for key, value in info.items()}
+            for key, value in episode.items():
+                final_info[key], final_info[f"_{key}"] = np.where(ended, value, np.zeros_like(value)), ended.copy()
+            final_obs = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(ended):
+                final_obs[i] = obs[i].copy()
+            idx = np.flatnonzero(ended)
+            self._reset_envs(idx)
+            r_obs, r_cons, r_max_c, _, r_in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+            obs[idx] = self._observation(r_obs)
+            info = self._merge_reset_info(info, idx, np.stack(r_cons, axis=1), r_max_c, r_in_goal)
+            info["final_obs"], info["_final_obs"] = final_obs, ended.copy()
+            info["final_info"], info["_final_info"] = final_info, ended.copy()
+        elif ended.any():
+            for key, value in episode.items():
+                info[key], info[f"_{key}"] = np.where(ended, value, np.zeros_like(value)), ended.copy()
+
+        if autoreset.any():  # NEXT_STEP: these envs were done; this call starts their new episode
+            idx = np.flatnonzero(autoreset)
+            self._reset_envs(idx)
+            r_obs, r_cons, r_max_c, _, r_in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+            obs[idx] = self._observation(r_obs)
+            reward[idx] = 0.0
+            terminated[idx] = False
+            truncated[idx] = False
+            info = self._merge_reset_info(info, idx, np.stack(r_cons, axis=1), r_max_c, r_in_goal)
+            done = terminated | truncated
+
+        self._prev_done = done
+        return obs, reward, terminated, truncated, info
+
+    # -- helpers -------------------------------------------------------------------------------------------------
+
+    def _simulate(self, a0: np.ndarray, a1: np.ndarray):
+        """One control period of every sub-env: the compiled loop, or the kernels on numpy arrays."""
+        n = self.num_envs
+        if self._batch is not None:
+            obs, cons, out = self._batch_out
+            cx = np.broadcast_to(np.asarray(self._cx, dtype=np.float64), (n,))
+            cy = np.broadcast_to(np.asarray(self._cy, dtype=np.float64), (n,))
+            self._batch(self._S, a0, a1, cx, cy, obs, cons, out)
+            return (obs.copy(), cons.copy(), out[:, 3].copy(), out[:, 0].copy(), out[:, 1].copy(), out[:, 2] > 0.5,
+                    out[:, 4].copy(), out[:, 5] > 0.5)
+        S, f_p, f_st, saturated, worst_c = self._step_kernel(*self._S, a0, a1, self._cx, self._cy)
+        self._S = np.stack(S)
+        entries, cons, _, goal_distance, in_goal = self._evaluate(*S, self._cx, self._cy)
+        saturated = np.broadcast_to(saturated, (n,)).copy()
+        f_p, f_st = np.broadcast_to(f_p, (n,)).astype(np.float64), np.broadcast_to(f_st, (n,)).astype(np.float64)
+        return (self._observation(entries), np.stack(cons, axis=1), worst_c, f_p, f_st, saturated, goal_distance,
+                in_goal)
+
+    def _observation(self, entries) -> np.ndarray:
+        obs = np.stack(entries, axis=-1)
+        np.clip(obs, -OBSERVATION_HIGH, OBSERVATION_HIGH, out=obs)
+        return obs.astype(np.float32)
+
+    def _reset_info(self, cons, max_c, in_goal, mask) -> dict[str, Any]:
+        n = self.num_envs
+        m = mask.copy()
+        info = {"constraints": np.where(m[:, None], cons, 0.0), "max_constraint": np.where(m, max_c, 0.0),
+                "violation": m & (max_c > VIOLATION_TOLERANCE), "cost": np.zeros(n), "success": m & in_goal,
+                "time": np.zeros(n)}
+        for key in list(info):
+            info[f"_{key}"] = m.copy()
+        return info
+
+    def _merge_reset_info(self, info, idx, cons, max_c, in_goal) -> dict[str, Any]:
+        """The info of a step where the sub-envs ``idx`` restarted: their entries are their reset infos."""
+        info["constraints"][idx] = cons
+        info["max_constraint"][idx] = max_c
+        info["violation"][idx] = max_c > VIOLATION_TOLERANCE
+        info["cost"][idx] = 0.0
+        info["success"][idx] = in_goal
+        info["time"][idx] = 0.0
+        for key in _STEP_KEYS:
+            info[key][idx] = 0
+            info[f"_{key}"][idx] = False
+            if not info[f"_{key}"].any():  # as SyncVectorEnv: a key no sub-env reported is absent
+                del info[key], info[f"_{key}"]
+        return info
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        from .render import Renderer
+
+        if self._single_renderers is None:
+            self._single_renderers = Renderer(self.config.sensor, self.config.task, "rgb_array")
+        states = self.state
+        return tuple(self._single_renderers.draw(s, [s[:3]], (self._speed[i], self._direction[i]))
+                     for i, s in enumerate(states))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._single_renderers is not None:
+            self._single_renderers.close()
+            self._single_renderers = None

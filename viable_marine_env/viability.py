@@ -1,0 +1,265 @@
+"""The viability set K of eq. (20): the target stays in the camera's view and the laser range in bounds.
+
+Constraints ``c_j(eta) <= 0`` on the pose ``eta = [x, y, psi]`` (SPEC §3)::
+
+    c1 = y - x tan(psi - alpha) + y_T          (20a)  target not past the left edge of the view
+    c2 = y_T - y + x tan(psi + alpha)          (20b)  target not past the right edge
+    c3 = L_min + x / cos(psi)                  (20c)  laser range L = -x / cos(psi) >= L_min
+    c4 = -x / cos(psi) - L_max                 (20d)  laser range <= L_max
+
+**Domain.** (20a)-(20b) describe visibility only while both edges of the view hit the wall,
+``x < 0`` and ``|psi| < pi/2 - alpha``; past that the tangents change sign and report a target that
+is not seen. K is ``{c_1..c_4 <= 0} ∩ D``. We write D as a fifth, smooth constraint (our addition,
+not the paper's)::
+
+    c5 = (wrap(psi)^2 - psi_max^2) / (2 psi_max),     psi_max = pi/2 - alpha
+
+(zero on the boundary, gradient +-1 there, in radians). ``x < 0`` needs no row of its own: on
+``|psi| < pi/2`` (20c) gives ``x <= -L_min cos(psi) < 0``.
+
+The gradients (the "Jacobian") and Hessians are exact and analytic; the printed psi-entries of
+grad c3 and grad c4 in (22b), (22c), (31c), (31d) are misprints (SPEC §3), the exact ones are
+``+-x tan(psi) sec(psi)``. Every function takes ``eta`` of shape (3,) or (N, 3) (a full state
+(6,) / (N, 6) works too: only its first three entries are read).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Callable
+
+import numpy as np
+
+from . import _ops
+from .params import SensorParams
+
+__all__ = [
+    "constraints",
+    "constraint_jacobian",
+    "constraint_hessian",
+    "domain_constraint",
+    "viability_constraints",
+    "viability_jacobian",
+    "viability_hessian",
+    "viability_margin",
+    "in_viability_set",
+    "sample_viable_states",
+    "sample_viable_states_each",
+    "wrap_angle",
+    "make_constraint_kernel",
+    "NUM_CONSTRAINTS",
+    "CONSTRAINT_NAMES",
+]
+
+NUM_CONSTRAINTS = 5
+CONSTRAINT_NAMES = ("c1_left_edge", "c2_right_edge", "c3_min_range", "c4_max_range", "c5_domain")
+
+
+def wrap_angle(angle):
+    """Wrap an angle to (-pi, pi]."""
+    return _ops.ARRAY.wrap(np.asarray(angle, dtype=float))
+
+
+def make_constraint_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+    """Build ``c(x, y, psi) -> (c1, c2, c3, c4, c5)``: (20a)-(20d) and the domain (floats or arrays).
+
+    ``tan(psi -+ alpha)`` and ``1 / cos(psi)`` come from one ``sin psi, cos psi`` pair (the angle
+    addition formulas): one trigonometric evaluation for all five constraints, since this runs at
+    every integration step of the env.
+    """
+    sincos, wrap = ops.sincos, ops.wrap
+    cos_a, sin_a = math.cos(sensor.alpha), math.sin(sensor.alpha)
+    y_T, L_min, L_max = sensor.y_T, sensor.L_min, sensor.L_max
+    psi_max = sensor.psi_max
+    psi_max_sq, inv_2psi_max = psi_max * psi_max, 0.5 / psi_max
+
+    def constraint_values(x, y, psi):
+        s, c = sincos(psi)
+        x_sec = x / c
+        psi_w = wrap(psi)
+        tan_minus = (s * cos_a - c * sin_a) / (c * cos_a + s * sin_a)  # tan(psi - alpha)
+        tan_plus = (s * cos_a + c * sin_a) / (c * cos_a - s * sin_a)  # tan(psi + alpha)
+        return (
+            y - x * tan_minus + y_T,  # (20a)
+            y_T - y + x * tan_plus,  # (20b)
+            L_min + x_sec,  # (20c)
+            -x_sec - L_max,  # (20d)
+            (psi_w * psi_w - psi_max_sq) * inv_2psi_max,  # domain D
+        )
+
+    return ops.jit(constraint_values)
+
+
+def _pose(eta):
+    eta = np.asarray(eta, dtype=float)
+    if eta.ndim not in (1, 2) or eta.shape[-1] not in (3, 6):
+        raise ValueError(f"eta must have shape (3,) or (N, 3) (or a state (6,) / (N, 6)), got {eta.shape}")
+    return eta[..., 0], eta[..., 1], eta[..., 2]
+
+
+def constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
+    """The paper's four constraints (20a)-(20d): shape (4,) or (N, 4); ``c_j <= 0`` is viable."""
+    return viability_constraints(eta, sensor)[..., :4]
+
+
+def constraint_jacobian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
+    """Exact gradients of (20a)-(20d) w.r.t. ``(x, y, psi)``: shape (4, 3) or (N, 4, 3).
+
+    Rows: ``[-tan(psi-a), 1, -x sec^2(psi-a)]``, ``[tan(psi+a), -1, x sec^2(psi+a)]``,
+    ``[sec psi, 0, x tan psi sec psi]`` and its negative (the exact form of (22b)-(22c)).
+    """
+    x, y, psi = _pose(eta)
+    t1, t2 = np.tan(psi - sensor.alpha), np.tan(psi + sensor.alpha)
+    sec, tan = 1.0 / np.cos(psi), np.tan(psi)
+    zero, one = np.zeros_like(x), np.ones_like(x)
+    rows = [
+        [-t1, one, -x * (1.0 + t1 * t1)],
+        [t2, -one, x * (1.0 + t2 * t2)],
+        [sec, zero, x * tan * sec],
+        [-sec, zero, -x * tan * sec],
+    ]
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+
+
+def constraint_hessian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
+    """Exact Hessians of (20a)-(20d) w.r.t. ``(x, y, psi)``: shape (4, 3, 3) or (N, 4, 3, 3)."""
+    x, y, psi = _pose(eta)
+    t1, t2 = np.tan(psi - sensor.alpha), np.tan(psi + sensor.alpha)
+    s1, s2 = 1.0 + t1 * t1, 1.0 + t2 * t2
+    sec, tan = 1.0 / np.cos(psi), np.tan(psi)
+    out = np.zeros(x.shape + (4, 3, 3))
+    # only the (x, psi) and (psi, psi) entries are non-zero: every c_j is affine in y and in x
+    xpsi = np.stack([-s1, s2, sec * tan, -sec * tan], axis=-1)
+    psipsi = np.stack(
+        [-2.0 * x * s1 * t1, 2.0 * x * s2 * t2, x * sec * (tan * tan + sec * sec), -x * sec * (tan * tan + sec * sec)],
+        axis=-1,
+    )
+    out[..., 0, 2] = out[..., 2, 0] = xpsi
+    out[..., 2, 2] = psipsi
+    return out
+
+
+def domain_constraint(eta, sensor: SensorParams = SensorParams()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The domain D as ``c5 = (wrap(psi)^2 - psi_max^2) / (2 psi_max) <= 0``: value, gradient, Hessian.
+
+    :return: ``c5`` of shape () or (N,), its gradient (3,) or (N, 3), its Hessian (3, 3) or (N, 3, 3)
+    """
+    x, y, psi = _pose(eta)
+    psi_max = sensor.psi_max
+    psi_w = wrap_angle(psi)
+    value = make_constraint_kernel(sensor)(x, y, psi)[4]
+    grad = np.zeros(x.shape + (3,))
+    grad[..., 2] = psi_w / psi_max
+    hess = np.zeros(x.shape + (3, 3))
+    hess[..., 2, 2] = 1.0 / psi_max
+    return value, grad, hess
+
+
+def viability_constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
+    """All five constraints of K, (20a)-(20d) and the domain c5: shape (5,) or (N, 5)."""
+    return np.stack(make_constraint_kernel(sensor)(*_pose(eta)), axis=-1)
+
+
+def viability_jacobian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
+    """Gradients of the five constraints of K: shape (5, 3) or (N, 5, 3)."""
+    _, grad5, _ = domain_constraint(eta, sensor)
+    return np.concatenate([constraint_jacobian(eta, sensor), grad5[..., None, :]], axis=-2)
+
+
+def viability_hessian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
+    """Hessians of the five constraints of K: shape (5, 3, 3) or (N, 5, 3, 3)."""
+    _, _, hess5 = domain_constraint(eta, sensor)
+    return np.concatenate([constraint_hessian(eta, sensor), hess5[..., None, :, :]], axis=-3)
+
+
+def viability_margin(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
+    """Signed margin ``-max_j c_j`` over the five constraints: > 0 inside K, < 0 outside."""
+    return -np.max(viability_constraints(eta, sensor), axis=-1)
+
+
+def in_viability_set(eta, sensor: SensorParams = SensorParams(), margin: float = 0.0) -> np.ndarray:
+    """Whether the pose is in K (every ``c_j <= -margin``, the domain included): bool or (N,) bool."""
+    return viability_margin(eta, sensor) >= margin
+
+
+def _inside(eta: np.ndarray, sensor: SensorParams, margin: float) -> np.ndarray:
+    """``in_viability_set`` of a batch of poses; small batches with the scalar kernel (a reset's hot path)."""
+    if len(eta) > 64:
+        return in_viability_set(eta, sensor, margin)
+    constraint_values = _scalar_constraint_kernel(sensor)
+    return np.array([max(constraint_values(x, y, psi)) <= -margin for x, y, psi in eta.tolist()], dtype=bool)
+
+
+@lru_cache(maxsize=16)
+def _scalar_constraint_kernel(sensor: SensorParams):
+    return make_constraint_kernel(sensor, _ops.best_scalar_ops())
+
+
+def sample_viable_states(n: int, rng: np.random.Generator | int | None = None,
+                         sensor: SensorParams = SensorParams(), margin: float = 0.0,
+                         y_max: float | None = None) -> np.ndarray:
+    """States ``[x, y, psi, 0, 0, 0]`` drawn uniformly over ``K ∩ {|y| <= y_max}``, at rest.
+
+    Rejection sampling from the box ``[-L_max, 0] x [-y_max, y_max] x [-psi_max, psi_max]``. K is
+    unbounded in y in thin slivers near the domain boundary (one edge of the view nearly parallel
+    to the wall), hence the box; ``y_max`` defaults to ``L_max``.
+
+    :param n: number of states
+    :param rng: a numpy Generator or a seed
+    :param margin: keep every ``c_j <= -margin`` (>= 0)
+    :param y_max: half-height of the sampling box [m], > 0
+    """
+    if int(n) != n or n < 0:
+        raise ValueError(f"n={n!r} is not allowed: n must be an integer >= 0")
+    if not margin >= 0:
+        raise ValueError(f"margin={margin!r} is not allowed: margin must be >= 0")
+    rng = np.random.default_rng(rng)
+    y_max = sensor.L_max if y_max is None else float(y_max)
+    if not y_max > 0:
+        raise ValueError(f"y_max={y_max!r} is not allowed: y_max must be > 0 m")
+    low = np.array([-sensor.L_max, -y_max, -sensor.psi_max])
+    high = np.array([0.0, y_max, sensor.psi_max])
+    out = np.zeros((int(n), 6))
+    filled = 0
+    for _ in range(10_000):
+        if filled >= n:
+            break
+        batch = max(16, 5 * (int(n) - filled))  # about 22% of the default box is in K
+        eta = rng.uniform(low, high, size=(batch, 3))
+        eta = eta[_inside(eta, sensor, margin)][: int(n) - filled]
+        out[filled : filled + len(eta), :3] = eta
+        filled += len(eta)
+    if filled < n:
+        raise ValueError(f"margin={margin!r} is not allowed: no state of K keeps every c_j <= -margin")
+    return out
+
+
+def sample_viable_states_each(rngs: list[np.random.Generator], sensor: SensorParams = SensorParams(),
+                              margin: float = 0.0, y_max: float | None = None) -> np.ndarray:
+    """One state per generator, each exactly ``sample_viable_states(1, rng, ...)[0]``, checked in one batch.
+
+    The native vector env resets its finished sub-envs with this: every sub-env draws from its own
+    generator (so that it matches a single env), while the rejection test runs once over all draws.
+    """
+    if not rngs:
+        return np.zeros((0, 6))
+    y_max = sensor.L_max if y_max is None else float(y_max)
+    low = np.array([-sensor.L_max, -y_max, -sensor.psi_max])
+    high = np.array([0.0, y_max, sensor.psi_max])
+    out = np.zeros((len(rngs), 6))
+    pending = list(range(len(rngs)))
+    for _ in range(10_000):
+        if not pending:
+            return out
+        blocks = np.stack([rngs[i].uniform(low, high, size=(16, 3)) for i in pending])  # as batch=16 above
+        ok = in_viability_set(blocks.reshape(-1, 3), sensor, margin).reshape(len(pending), 16)
+        still = []
+        for row, i in enumerate(pending):
+            hits = np.flatnonzero(ok[row])
+            if len(hits):
+                out[i, :3] = blocks[row, hits[0]]
+            else:
+                still.append(i)
+        pending = still
+    raise ValueError(f"margin={margin!r} is not allowed: no state of K keeps every c_j <= -margin")
