@@ -124,6 +124,9 @@ class TaskParams:
     :param k: heading gain of the viable laws r_viab = -k (psi - phi_t) [1/s], > 0
     :param c_star: critical value c_j* of the switching signal (23), < 0
     :param final_ball: radius of the ball around r_d where the law switches for good to j = 1 [m], > 0
+    :param arrival_radius: below this distance to eta_d the convergent law holds the heading of the
+        field's limit direction ``atan2(p_y, p_x)`` (our addition: the field vanishes at ``r1 = 0``,
+        the singular set of Section 2, where ``phi`` is set by rounding noise) [m], >= 0
     :param goal_tolerance: distance to the goal circle that counts as in G [m], > 0
     :param heading_tolerance: heading error to the target that counts as in G [rad], > 0
     """
@@ -140,6 +143,7 @@ class TaskParams:
     k: float = 1.0
     c_star: float = -0.1
     final_ball: float = 0.1
+    arrival_radius: float = 1e-3
     goal_tolerance: float = 0.05
     heading_tolerance: float = 0.1
 
@@ -154,6 +158,7 @@ class TaskParams:
             value = getattr(self, name)
             _check(name, value, value > 0, "> 0")
         _check("c_star", self.c_star, self.c_star < 0, "< 0")
+        _check("arrival_radius", self.arrival_radius, self.arrival_radius >= 0, ">= 0")
 
 
 def ultimate_bound(delta_max: float, task: TaskParams = TaskParams()) -> float:
