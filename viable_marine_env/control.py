@@ -31,6 +31,7 @@ __all__ = [
     "viable_surge_law",
     "viable_heading_law",
     "switching_signal",
+    "viable_command",
     "Law",
     "switching_law",
     "sway_acceleration",
@@ -198,6 +199,16 @@ def _viable_law(j, eta, p_dot, psi_dot, conv, task):
     u = np.where(heading, u_circ, u_c)
     u_dot = np.where(heading, u_dot_circ, u_dot_c)
     return u, np.where(heading, r_t, zero), u_dot, np.where(heading, r_dot_t, zero)
+
+
+def viable_command(j, eta, task: TaskParams = TaskParams()):
+    """The paper's viable law of constraint ``j`` (1-based, array), as a command ``(u, r)`` (Section 5.3)."""
+    eta = np.asarray(eta, dtype=float)
+    zero2 = np.zeros(eta.shape[:-1] + (2,))
+    u_c, r_c = convergent_law(eta, zero2, task)
+    zero = np.zeros_like(u_c)
+    u, r, _, _ = _viable_law(np.asarray(j), eta, zero2, zero, (u_c, r_c, zero, zero), task)
+    return u, r
 
 
 def switching_law(eta, p_dot, nominal, task: TaskParams = TaskParams(), sensor: SensorParams = SensorParams(),

@@ -64,8 +64,10 @@ def plot_path(ax, states, laws=None, sensor: SensorParams = SensorParams(), view
             if k == len(states) or colors[k] != colors[start]:
                 ax.plot(states[start:k + 1, 0], states[start:k + 1, 1], color=colors[start], lw=1.8)
                 start = k
-    for k in np.linspace(0, len(states) - 1, views).astype(int):
-        draw_view(ax, states[k], sensor)
+    # wedges evenly spaced along the path (not in time: the vehicle slows down near the goal)
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(states[:, :2], axis=0).T))])
+    for s in np.linspace(0.0, arc[-1], views):
+        draw_view(ax, states[min(int(np.searchsorted(arc, s)), len(states) - 1)], sensor)
 
 
 def plot_constraints(ax, t, constraints, names=(r"$c_1$", r"$c_2$", r"$c_3$", r"$c_4$", r"$c_5$ (domain)")):

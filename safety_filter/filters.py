@@ -1,0 +1,263 @@
+"""Safety filters: any commanded (u_r, r) in, a viable command out, with a fixed diagnostics dict.
+
+- :class:`QPSafetyFilter`: the projection onto the regulation map (SPEC §4): the closest command,
+  in the weighted norm, that meets every row of a :class:`~safety_filter.model.ConstraintModel`.
+- :class:`SwitchingFilter`: the paper's switching law (26)/(33) applied to any command, the baseline.
+
+Both take one state ``(6,)`` and command ``(2,)`` in physical units, or a batch ``(N, 6)``, ``(N, 2)``,
+in the same call. A filter never passes an unsafe command through and never raises in an episode:
+an infeasible problem, a solver failure or a NaN/infinite command gets the documented backup, and
+``info["status"]`` says so.
+
+The diagnostics (``info``), the same keys for every call:
+
+==================  ==========================================================================
+``u_nom``           the command as given (NaN kept)
+``u_applied``       the filtered command
+``intervened``      the filter changed the command
+``status``          ``"inactive"`` (command kept), ``"active"`` (projected), ``"backup"``
+``backup``          the backup law was used (infeasible rows, solver failure, invalid command)
+``invalid_command`` the command had NaN or inf entries
+``active_rows``     rows active at the solution (J constraints; the box is not included)
+``constraints``     the constraint values c_j (<= 0 is safe)
+``barrier``         the barrier values h_j the rows keep <= 0 (= c_j for plain rows)
+``margins``         row slack ``b - A w`` at the applied command (< 0: that row is not met)
+``correction``      weighted norm of ``u_applied - u_nom`` (0 for an invalid command)
+``violation``       least violation of the rows when infeasible (normalised units), else 0
+==================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from viable_marine_env.control import switching_law, viable_command
+from viable_marine_env.params import SensorParams, TaskParams
+
+from .model import ConstraintModel, MarineConstraintModel
+from .qp import ACTIVE, INACTIVE, INFEASIBLE, least_violation, solve_batch, solve_qpsolvers
+
+__all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES"]
+
+STATUS_NAMES = np.array(["inactive", "active", "backup"])
+_BACKUP = 2
+
+
+def _batch(state, command):
+    s = np.asarray(state, dtype=float)
+    w = np.asarray(command, dtype=float)
+    single = s.ndim == 1
+    s2, w2 = np.atleast_2d(s), np.atleast_2d(w)
+    if s2.ndim != 2 or w2.ndim != 2 or w2.shape[1] != 2 or len(s2) != len(w2):
+        raise ValueError(f"state and command must have shapes (n,) and (2,), or (N, n) and (N, 2); "
+                         f"got {s.shape} and {w.shape}")
+    if not np.all(np.isfinite(s2)):
+        raise ValueError("state must be finite (the filter needs the true state)")
+    return s2, w2, single
+
+
+def _unbatch(w, info, single):
+    if not single:
+        return w, info
+    return w[0], {k: (v[0] if isinstance(v, np.ndarray) else v) for k, v in info.items()}
+
+
+class QPSafetyFilter:
+    """Projection of any command onto the viable controls (the regulation map R_K, SPEC §4).
+
+    ``min (w - w_cmd)^T W (w - w_cmd)`` s.t. the model's rows ``A w <= b`` and the command bounds.
+
+    :param model: the constraint model (rows and bounds)
+    :param solver: ``"exact"`` (the closed-form active-set solve, exact for two variables) or a
+        ``qpsolvers`` backend name (``"osqp"``, ``"daqp"``, ``"quadprog"``, ``"clarabel"``, ...)
+    :param weights: diagonal of W; default ``(1/u_max^2, 1/r_max^2)`` (the correction in normalised units)
+    :param backup: ``"relaxed"`` (default: the least-violation solve, then the command closest to
+        ``w_cmd`` among the least-violating ones) or ``"viable_law"`` (the paper's viable law of the
+        most critical constraint)
+    :param solver_options: passed to ``qpsolvers.solve_qp`` (e.g. OSQP's ``eps_abs``)
+    """
+
+    def __init__(self, model: ConstraintModel, solver: str = "exact", weights=None, backup: str = "relaxed",
+                 **solver_options: Any):
+        if not isinstance(model, ConstraintModel):
+            raise ValueError(f"model={model!r} is not a ConstraintModel (rows(), row_names, command bounds)")
+        if solver != "exact":
+            import qpsolvers
+
+            if solver not in qpsolvers.available_solvers:
+                raise ValueError(f"solver={solver!r} is not available: use 'exact' or one of "
+                                 f"{sorted(qpsolvers.available_solvers)}")
+        if backup not in ("relaxed", "viable_law"):
+            raise ValueError(f"backup={backup!r} is not known: choose 'relaxed' or 'viable_law'")
+        self.model = model
+        self.solver = solver
+        self.backup = backup
+        span = np.asarray(model.command_high, dtype=float)
+        self.weights = 1.0 / span ** 2 if weights is None else np.asarray(weights, dtype=float)
+        if self.weights.shape != (2,) or not np.all(self.weights > 0):
+            raise ValueError(f"weights={weights!r} is not allowed: two positive numbers")
+        if solver == "osqp" and not solver_options:
+            solver_options = dict(eps_abs=1e-10, eps_rel=1e-10, polish=True, max_iter=100_000)
+        self.solver_options = solver_options
+
+    @classmethod
+    def from_env(cls, env, solver: str = "exact", *, gamma: float = 1.0, weights=None, current="auto",
+                 delta_max: float | None = None, sampled_data_margin: float | None = None, lag: bool = True,
+                 lag_time_constant: float | None = None, include_domain: bool = True, backup: str = "relaxed",
+                 **solver_options: Any) -> "QPSafetyFilter":
+        """The filter for a ``ViableMarine-v0`` env (or its vector env), from its parameters.
+
+        :param current: ``"auto"`` (still water if the env has no current, else the robust form with
+            the env's ``delta_max``: the filter is not told the current), ``None``, ``"robust"`` or a
+            known ``(V_c, beta_c)``
+        :param sampled_data_margin: tightening of the rows for the held command; None: the default
+            of :func:`default_sampled_data_margin` for the env's control period
+        :param lag: write the rows on the autopilot's first-order tracking (a second-order CBF);
+            ``False``: the plain first-order rows on the command, as in the paper
+        """
+        cfg = env.unwrapped.config
+        if cfg.action_type != "velocity":
+            raise ValueError("the safety filter filters commanded velocities: use action_type='velocity'")
+        if current == "auto":
+            current = None if cfg.current.delta_max == 0.0 else "robust"
+        if delta_max is None:
+            delta_max = cfg.delta_max
+        if sampled_data_margin is None:
+            sampled_data_margin = default_sampled_data_margin(cfg.dt)
+        model = MarineConstraintModel(
+            cfg.vehicle, cfg.sensor, u_max=cfg.u_max, r_max=cfg.r_max, gamma=gamma, k_u=cfg.k_u, k_r=cfg.k_r,
+            lag_time_constant=(lag_time_constant if lag else 0.0), current=current, delta_max=delta_max,
+            sampled_data_margin=sampled_data_margin, include_domain=include_domain, task=cfg.task)
+        return cls(model, solver=solver, weights=weights, backup=backup, **solver_options)
+
+    def filter(self, state, command) -> tuple[np.ndarray, dict[str, Any]]:
+        """Filter one command ``(2,)`` at one state ``(6,)``, or a batch ``(N, 2)`` at ``(N, 6)``.
+
+        :return: the viable command (same shape as ``command``) and the diagnostics
+        """
+        states, w_nom, single = _batch(state, command)
+        rows = self.model.rows(states)
+        invalid = ~np.all(np.isfinite(w_nom), axis=1)
+        w_ref = np.where(invalid[:, None], 0.0, w_nom)  # an invalid command is replaced by "stop"
+        low, high = self.model.command_low, self.model.command_high
+        if self.solver == "exact":
+            sol = solve_batch(rows.A, rows.b, w_ref, self.weights, low, high)
+            w, status = sol.w, sol.status.astype(np.int8)
+        else:
+            w = solve_qpsolvers(rows.A, rows.b, w_ref, self.weights, low, high, self.solver, **self.solver_options)
+            status = np.where(np.all(np.isfinite(w), axis=1), ACTIVE, INFEASIBLE).astype(np.int8)
+            kept = status == ACTIVE
+            status[kept & np.all(np.abs(w - w_ref) <= 1e-9 * (1 + np.abs(w_ref)), axis=1)] = INACTIVE
+        failed = (status == INFEASIBLE) | ~np.all(np.isfinite(w), axis=1)
+        violation = np.zeros(len(w))
+        if failed.any():
+            w[failed], violation[failed] = self._backup(states[failed], rows, failed, w_ref[failed])
+        status = np.where(failed | invalid, _BACKUP, status)
+        return _unbatch(w, self._info(w_nom, w, status, invalid, rows, violation), single)
+
+    def _backup(self, states, rows, mask, w_ref):
+        sub_A, sub_b = rows.A[mask], rows.b[mask]
+        low, high = self.model.command_low, self.model.command_high
+        t_star, w_star = least_violation(sub_A, sub_b, low, high)
+        if self.backup == "viable_law":
+            from .model import Rows
+
+            sub = Rows(sub_A, sub_b, rows.values[mask], rows.barrier[mask])
+            return self.model.backup_command(states, sub), np.maximum(t_star, 0.0)
+        # the relaxed QP: every row loosened by the least violation (feasible by construction)
+        norm = np.linalg.norm(sub_A, axis=2)
+        relaxed = solve_batch(sub_A, sub_b + (np.maximum(t_star, 0.0)[:, None] + 1e-9) * norm, w_ref,
+                              self.weights, low, high)
+        w = np.where((relaxed.status == INFEASIBLE)[:, None] | ~np.isfinite(relaxed.w), w_star, relaxed.w)
+        return w, np.maximum(t_star, 0.0)
+
+    def _info(self, w_nom, w, status, invalid, rows, violation) -> dict[str, Any]:
+        delta = np.where(invalid[:, None], 0.0, w - np.where(invalid[:, None], 0.0, w_nom))
+        correction = np.sqrt(np.einsum("nk,k,nk->n", delta, self.weights, delta))
+        margins = rows.b - np.einsum("njk,nk->nj", rows.A, w)
+        return {
+            "u_nom": w_nom.copy(),
+            "u_applied": w.copy(),
+            "intervened": invalid | (correction > 1e-12),
+            "status": STATUS_NAMES[status],
+            "backup": status == _BACKUP,
+            "invalid_command": invalid,
+            "active_rows": margins <= 1e-8,
+            "constraints": rows.values,
+            "barrier": rows.barrier,
+            "margins": margins,
+            "correction": correction,
+            "violation": violation,
+        }
+
+
+def default_sampled_data_margin(dt: float) -> float:
+    """The rows' tightening for a command held over ``dt`` [units of h', 1/s times the constraint]."""
+    return 0.1 * dt
+
+
+class SwitchingFilter:
+    """The paper's switching law (26) ((33) under a current) applied to any command: the baseline.
+
+    ``w = sigma* w_cmd + (1 - sigma*) w_viab_{j*}``, ``sigma* = min_j sigma_j(c_j)`` (23), with the
+    viable laws of :mod:`viable_marine_env.control` (shared with :class:`agents.analytic.SwitchingController`).
+
+    :param sensor: the sensor that defines K
+    :param task: critical values and gains of the viable laws
+    :param u_max: command bound [m/s] (the output is clipped to it)
+    :param r_max: command bound [rad/s]
+    :param constraint_ids: the constraints that switch: the paper's (1, 2, 3, 4); add 5 for the domain
+    """
+
+    def __init__(self, sensor: SensorParams = SensorParams(), task: TaskParams = TaskParams(), u_max: float = 0.3,
+                 r_max: float = 0.6, constraint_ids=(1, 2, 3, 4)):
+        ids = tuple(int(j) for j in constraint_ids)
+        if not ids or any(j not in (1, 2, 3, 4, 5) for j in ids):
+            raise ValueError(f"constraint_ids={constraint_ids!r} is not allowed: a subset of (1, 2, 3, 4, 5)")
+        self.sensor, self.task = sensor, task
+        self.constraint_ids = ids
+        self.command_low = np.array([-u_max, -r_max])
+        self.command_high = np.array([u_max, r_max])
+        self.weights = 1.0 / self.command_high ** 2
+
+    @classmethod
+    def from_env(cls, env, constraint_ids=(1, 2, 3, 4)) -> "SwitchingFilter":
+        cfg = env.unwrapped.config
+        if cfg.action_type != "velocity":
+            raise ValueError("the safety filter filters commanded velocities: use action_type='velocity'")
+        return cls(cfg.sensor, cfg.task, cfg.u_max, cfg.r_max, constraint_ids)
+
+    def filter(self, state, command) -> tuple[np.ndarray, dict[str, Any]]:
+        """Filter one command ``(2,)`` at ``(6,)``, or a batch. A NaN/inf command (the backup) gets the
+        viable law of ``j*`` alone where some ``sigma_j < 1``, and "stop" elsewhere."""
+        states, w_nom, single = _batch(state, command)
+        invalid = ~np.all(np.isfinite(w_nom), axis=1)
+        w_ref = np.where(invalid[:, None], 0.0, w_nom)
+        eta = states[:, :3]
+        law = switching_law(eta, np.zeros((len(eta), 2)), (w_ref[:, 0], w_ref[:, 1], 0.0, 0.0), self.task,
+                            self.sensor, constraint_ids=self.constraint_ids)
+        u, r = law.u, law.r
+        if invalid.any():  # no command to blend: the viable law of j* near a boundary, else stop
+            j_star = np.asarray(self.constraint_ids)[np.argmin(law.sigma, axis=1)]
+            u_v, r_v = viable_command(j_star, eta, self.task)
+            near = law.sigma_star < 1.0
+            u = np.where(invalid, np.where(near, u_v, 0.0), u)
+            r = np.where(invalid, np.where(near, r_v, 0.0), r)
+        sigma_star = law.sigma_star
+        w = np.clip(np.stack([u, r], axis=-1), self.command_low, self.command_high)
+        status = np.where(invalid, _BACKUP, np.where(sigma_star < 1.0, ACTIVE, INACTIVE))
+        ids = np.asarray(self.constraint_ids) - 1
+        from viable_marine_env.viability import viability_constraints
+
+        c = viability_constraints(eta, self.sensor)[:, ids]
+        delta = np.where(invalid[:, None], 0.0, w - w_ref)
+        correction = np.sqrt(np.einsum("nk,k,nk->n", delta, self.weights, delta))
+        info = {
+            "u_nom": w_nom.copy(), "u_applied": w.copy(), "intervened": invalid | (correction > 1e-12),
+            "status": STATUS_NAMES[status], "backup": status == _BACKUP, "invalid_command": invalid,
+            "active_rows": law.sigma < 1.0, "constraints": c, "barrier": c, "margins": -c,
+            "correction": correction, "violation": np.zeros(len(w)),
+        }
+        return _unbatch(w, info, single)

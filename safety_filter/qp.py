@@ -1,0 +1,347 @@
+"""The filter's quadratic program, for two command variables, solved exactly and fast.
+
+    min_w (w - w_cmd)^T W (w - w_cmd)   s.t.   A w <= b,   low <= w <= high,   W = diag(weights) > 0
+
+With ``z = W^(1/2) w`` this is the Euclidean projection of ``z_cmd`` onto a convex polygon. Its
+minimiser is ``z_cmd`` itself, or the projection onto one violated edge line, or a vertex where two
+lines meet; whichever of these candidates satisfies the KKT conditions (feasible, multipliers
+>= 0) is the optimum, since the projection is unique. :func:`solve_batch` enumerates them in that
+order over a batch, and stops for each problem at the first KKT point (most problems end at the
+first or second stage). That is exact for two variables, and far faster than a general solver;
+:func:`solve_qpsolvers` runs the same problem through any backend of ``qpsolvers`` for cross-checks.
+
+When the polygon is empty, :func:`least_violation` solves the small LP
+``min_w max_j (A_j w - b_j) / ||A_j||`` over the box exactly (vertex enumeration in (w, t)), and
+the relaxed QP (every row loosened by that least violation) gives the command closest to w_cmd
+among the least-violating ones.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["QPSolution", "solve_batch", "solve_qpsolvers", "least_violation", "stack_bounds",
+           "INACTIVE", "ACTIVE", "INFEASIBLE"]
+
+INACTIVE, ACTIVE, INFEASIBLE = 0, 1, 2
+FEAS_TOL = 1e-9
+_ZERO_ROW = 1e-12
+
+
+class QPSolution(NamedTuple):
+    """Batched solution: ``w`` (N, 2); ``status`` (N,) INACTIVE / ACTIVE / INFEASIBLE; ``active`` (N, m)
+    the rows active at the optimum (box rows last); ``multipliers`` (N, m)."""
+
+    w: np.ndarray
+    status: np.ndarray
+    active: np.ndarray
+    multipliers: np.ndarray
+
+
+def stack_bounds(A: np.ndarray, b: np.ndarray, low, high) -> tuple[np.ndarray, np.ndarray]:
+    """Append the box ``low <= w <= high`` to ``A w <= b`` as four rows (``w_0 <= hi, -w_0 <= -lo, ...``)."""
+    n = A.shape[0]
+    low = np.broadcast_to(np.asarray(low, dtype=float), (n, 2))
+    high = np.broadcast_to(np.asarray(high, dtype=float), (n, 2))
+    box = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    A_all = np.concatenate([A, np.broadcast_to(box, (n, 4, 2))], axis=1)
+    b_all = np.concatenate([b, high[:, :1], -low[:, :1], high[:, 1:], -low[:, 1:]], axis=1)
+    return A_all, b_all
+
+
+def solve_batch(A, b, w_cmd, weights, low, high, tol: float = FEAS_TOL, accelerate: bool | None = None) -> QPSolution:
+    """Exact solution of the batched 2-variable QP (see the module docstring).
+
+    :param A: ``(N, J, 2)`` rows of ``A w <= b``
+    :param b: ``(N, J)``
+    :param w_cmd: ``(N, 2)`` commanded values
+    :param weights: ``(2,)`` or ``(N, 2)`` diagonal of W, > 0
+    :param low: ``(2,)`` or ``(N, 2)`` lower bounds of w
+    :param high: ``(2,)`` or ``(N, 2)`` upper bounds of w
+    :param tol: feasibility tolerance of the normalised rows
+    :param accelerate: use the numba-compiled loop (default: when numba is installed); ``False``: the
+        vectorised numpy stages. Both enumerate the same candidates in the same order.
+    """
+    A = np.asarray(A, dtype=float)
+    b = np.asarray(b, dtype=float)
+    w_cmd = np.asarray(w_cmd, dtype=float)
+    n = A.shape[0]
+    kernel = _compiled_kernel() if accelerate in (None, True) else None
+    if accelerate and kernel is None:
+        raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
+    shared = [np.asarray(v, dtype=float) for v in (weights, low, high)]
+    if kernel is not None and all(v.shape == (2,) for v in shared):  # the compiled loop shares W and the box
+        return _solve_compiled(kernel, A, b, w_cmd, *shared, float(tol))
+    A, b = stack_bounds(A, b, low, high)
+    m = A.shape[1]
+    scale = np.sqrt(np.broadcast_to(np.asarray(weights, dtype=float), (n, 2)))
+    # z = sqrt(W) w: rows become A_j / sqrt(W); normalise each row to unit length
+    Az = A / scale[:, None, :]
+    norm = np.hypot(Az[..., 0], Az[..., 1])
+    zero = norm < _ZERO_ROW
+    inv = np.where(zero, 0.0, 1.0 / np.where(zero, 1.0, norm))
+    Az = Az * inv[..., None]
+    bz = np.where(zero, np.where(b >= -tol, np.inf, -np.inf), b * inv)  # 0 w <= b: always or never
+    z0 = w_cmd * scale
+
+    z = np.empty((n, 2))
+    status = np.full(n, INFEASIBLE, dtype=np.int8)
+    active = np.zeros((n, m), dtype=bool)
+    mult = np.zeros((n, m))
+
+    # stage 0: the command itself
+    viol0 = np.einsum("nmk,nk->nm", Az, z0) - bz  # (n, m)
+    ok0 = np.all(viol0 <= tol, axis=1)
+    z[ok0] = z0[ok0]
+    status[ok0] = INACTIVE
+    todo = np.flatnonzero(~ok0 & np.all(np.isfinite(bz) | (bz > 0), axis=1))
+
+    # stage 1: projection onto one violated row
+    if todo.size:
+        Ai, bi, zi, vi = Az[todo], bz[todo], z0[todo], viol0[todo]
+        cand = zi[:, None, :] - vi[..., None] * Ai  # (k, m, 2) projections onto each line
+        slack = np.einsum("kmj,kij->kmi", cand, Ai) - bi[:, None, :]  # (k, m cand, m rows)
+        good = (vi > tol) & np.all(slack <= tol, axis=2) & np.isfinite(vi)
+        hit = good.any(axis=1)
+        j = np.argmax(good, axis=1)
+        rows = np.flatnonzero(hit)
+        idx = todo[rows]
+        z[idx] = cand[rows, j[rows]]
+        status[idx] = ACTIVE
+        active[idx, j[rows]] = True
+        mult[idx, j[rows]] = vi[rows, j[rows]]
+        todo = todo[~hit]
+
+    # stage 2: vertices of two rows, with multipliers >= 0
+    if todo.size:
+        pairs = np.array(list(combinations(range(m), 2)))
+        Ai, bi, zi = Az[todo], bz[todo], z0[todo]
+        a1, a2 = Ai[:, pairs[:, 0]], Ai[:, pairs[:, 1]]  # (k, p, 2)
+        det = a1[..., 0] * a2[..., 1] - a1[..., 1] * a2[..., 0]
+        regular = np.abs(det) > 1e-12
+        dinv = np.where(regular, 1.0 / np.where(regular, det, 1.0), 0.0)
+        b1, b2 = bi[:, pairs[:, 0]], bi[:, pairs[:, 1]]
+        vert = np.stack([(b1 * a2[..., 1] - b2 * a1[..., 1]) * dinv, (a1[..., 0] * b2 - a2[..., 0] * b1) * dinv], -1)
+        d = zi[:, None, :] - vert  # = l1 a1 + l2 a2
+        l1 = (d[..., 0] * a2[..., 1] - d[..., 1] * a2[..., 0]) * dinv
+        l2 = (a1[..., 0] * d[..., 1] - a1[..., 1] * d[..., 0]) * dinv
+        slack = np.einsum("kpj,kij->kpi", vert, Ai) - bi[:, None, :]
+        good = regular & (l1 >= -tol) & (l2 >= -tol) & np.all(slack <= tol, axis=2) & np.isfinite(b1 + b2)
+        hit = good.any(axis=1)
+        p = np.argmax(good, axis=1)
+        rows = np.flatnonzero(hit)
+        idx = todo[rows]
+        z[idx] = vert[rows, p[rows]]
+        status[idx] = ACTIVE
+        active[idx, pairs[p[rows], 0]] = True
+        active[idx, pairs[p[rows], 1]] = True
+        mult[idx, pairs[p[rows], 0]] = np.maximum(l1[rows, p[rows]], 0.0)
+        mult[idx, pairs[p[rows], 1]] = np.maximum(l2[rows, p[rows]], 0.0)
+        todo = todo[~hit]
+
+    z[todo] = np.nan
+    w = z / scale
+    # multipliers of the original problem: z-space multipliers over the row norms (and 2 for the 1/2 convention)
+    mult = 2.0 * mult * inv
+    return QPSolution(w, status, active, mult)
+
+
+def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_out, mult_out):  # pragma: no cover
+    """The enumeration of :func:`solve_batch`, one problem at a time with early exit (compiled by numba)."""
+    n, J = b.shape
+    m = J + 4
+    Az = np.empty((m, 2))
+    bz = np.empty(m)
+    inv = np.empty(m)
+    viol = np.empty(m)
+    s0, s1 = np.sqrt(weights[0]), np.sqrt(weights[1])
+    for i in range(n):
+        never = False
+        for j in range(m):
+            if j < J:
+                a0, a1, bj = A[i, j, 0] / s0, A[i, j, 1] / s1, b[i, j]
+            else:
+                k = j - J  # box rows: w0 <= hi0, -w0 <= -lo0, w1 <= hi1, -w1 <= -lo1
+                a0 = (1.0 if k == 0 else (-1.0 if k == 1 else 0.0)) / s0
+                a1 = (1.0 if k == 2 else (-1.0 if k == 3 else 0.0)) / s1
+                bj = high[0] if k == 0 else (-low[0] if k == 1 else (high[1] if k == 2 else -low[1]))
+            norm = np.sqrt(a0 * a0 + a1 * a1)
+            if norm < 1e-12:
+                Az[j, 0] = Az[j, 1] = 0.0
+                inv[j] = 0.0
+                if bj >= -tol:
+                    bz[j] = np.inf
+                else:
+                    bz[j] = -np.inf
+                    never = True
+            else:
+                Az[j, 0], Az[j, 1] = a0 / norm, a1 / norm
+                bz[j] = bj / norm
+                inv[j] = 1.0 / norm
+        for j in range(m):
+            active_out[i, j] = False
+            mult_out[i, j] = 0.0
+        z0, z1 = w_cmd[i, 0] * s0, w_cmd[i, 1] * s1
+        status_out[i] = 2
+        w_out[i, 0] = w_out[i, 1] = np.nan
+        if never:
+            continue
+        feasible = True
+        for j in range(m):
+            viol[j] = Az[j, 0] * z0 + Az[j, 1] * z1 - bz[j]
+            if viol[j] > tol:
+                feasible = False
+        if feasible:
+            w_out[i, 0], w_out[i, 1] = z0 / s0, z1 / s1
+            status_out[i] = 0
+            continue
+        done = False
+        for j in range(m):  # stage 1: one violated row
+            if viol[j] <= tol or not np.isfinite(viol[j]):
+                continue
+            c0, c1 = z0 - viol[j] * Az[j, 0], z1 - viol[j] * Az[j, 1]
+            ok = True
+            for k in range(m):
+                if Az[k, 0] * c0 + Az[k, 1] * c1 - bz[k] > tol:
+                    ok = False
+                    break
+            if ok:
+                w_out[i, 0], w_out[i, 1] = c0 / s0, c1 / s1
+                status_out[i] = 1
+                active_out[i, j] = True
+                mult_out[i, j] = 2.0 * viol[j] * inv[j]
+                done = True
+                break
+        if done:
+            continue
+        for j in range(m):  # stage 2: vertices, multipliers >= 0
+            if not np.isfinite(bz[j]):
+                continue
+            for k in range(j + 1, m):
+                if not np.isfinite(bz[k]):
+                    continue
+                det = Az[j, 0] * Az[k, 1] - Az[j, 1] * Az[k, 0]
+                if abs(det) <= 1e-12:
+                    continue
+                dinv = 1.0 / det
+                v0 = (bz[j] * Az[k, 1] - bz[k] * Az[j, 1]) * dinv
+                v1 = (Az[j, 0] * bz[k] - Az[k, 0] * bz[j]) * dinv
+                d0, d1 = z0 - v0, z1 - v1
+                l1 = (d0 * Az[k, 1] - d1 * Az[k, 0]) * dinv
+                l2 = (Az[j, 0] * d1 - Az[j, 1] * d0) * dinv
+                if l1 < -tol or l2 < -tol:
+                    continue
+                ok = True
+                for q in range(m):
+                    if Az[q, 0] * v0 + Az[q, 1] * v1 - bz[q] > tol:
+                        ok = False
+                        break
+                if ok:
+                    w_out[i, 0], w_out[i, 1] = v0 / s0, v1 / s1
+                    status_out[i] = 1
+                    active_out[i, j] = active_out[i, k] = True
+                    mult_out[i, j] = 2.0 * max(l1, 0.0) * inv[j]
+                    mult_out[i, k] = 2.0 * max(l2, 0.0) * inv[k]
+                    done = True
+                    break
+            if done:
+                break
+
+
+_KERNEL: list = []
+
+
+def _compiled_kernel():
+    """The numba-compiled :func:`_solve_loop` (cached on disk), or None without numba."""
+    if not _KERNEL:
+        from viable_marine_env._ops import compiled_scalar_ops
+
+        if compiled_scalar_ops() is None:  # numba missing, or VIABLE_MARINE_JIT=0
+            _KERNEL.append(None)
+        else:
+            import numba
+
+            _KERNEL.append(numba.njit(cache=True)(_solve_loop))
+    return _KERNEL[0]
+
+
+def _solve_compiled(kernel, A, b, w_cmd, weights, low, high, tol) -> QPSolution:
+    n, J = b.shape
+    w = np.empty((n, 2))
+    status = np.empty(n, dtype=np.int8)
+    active = np.empty((n, J + 4), dtype=np.bool_)
+    mult = np.empty((n, J + 4))
+    kernel(np.ascontiguousarray(A), np.ascontiguousarray(b), np.ascontiguousarray(w_cmd), weights, low, high,
+           tol, w, status, active, mult)
+    return QPSolution(w, status, active, mult)
+
+
+def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
+    """``min_w max_j (A_j w - b_j) / ||A_j||`` over the box, exactly: ``(t*, w*)`` per problem.
+
+    An LP in ``(w, t)``; its optimum is a vertex where three of the planes ``A_j w - ||A_j|| t = b_j``
+    and the box faces meet, so all triples are enumerated (this runs only for infeasible problems).
+    """
+    A = np.asarray(A, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n, J = b.shape
+    norm = np.linalg.norm(A, axis=2)
+    keep = norm > _ZERO_ROW
+    # planes in (w0, w1, t): rows (A_j, -||A_j||) . x <= b_j ; box faces (+-e_i, 0) . x <= bound
+    rows = np.concatenate([A, -norm[..., None]], axis=2)
+    low = np.broadcast_to(np.asarray(low, dtype=float), (n, 2))
+    high = np.broadcast_to(np.asarray(high, dtype=float), (n, 2))
+    box = np.broadcast_to(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]), (n, 4, 3))
+    P = np.concatenate([rows, box], axis=1)
+    q = np.concatenate([np.where(keep, b, np.inf), high[:, :1], -low[:, :1], high[:, 1:], -low[:, 1:]], axis=1)
+    triples = np.array(list(combinations(range(J + 4), 3)))
+    M = P[:, triples]  # (n, T, 3, 3)
+    rhs = q[:, triples]  # (n, T, 3)
+    with np.errstate(all="ignore"):  # singular triples (parallel planes) are expected and skipped
+        det = np.linalg.det(M)
+    regular = (np.abs(det) > 1e-12) & np.all(np.isfinite(rhs), axis=2)
+    M = np.where(regular[..., None, None], M, np.eye(3))
+    x = np.linalg.solve(M, np.where(regular[..., None], rhs, 0.0)[..., None])[..., 0]  # (n, T, 3)
+    slack = np.einsum("ntk,nik->nti", x, P) - q[:, None, :]
+    feasible = regular & np.all(slack <= 1e-9 * (1.0 + np.abs(q[:, None, :])), axis=2)
+    t = np.where(feasible, x[..., 2], np.inf)
+    best = np.argmin(t, axis=1)
+    t_star = t[np.arange(n), best]
+    w_star = x[np.arange(n), best, :2]
+    # without a usable row (all rows zero) the violation is that of the constant rows; keep the box centre
+    none = ~np.isfinite(t_star)
+    if none.any():
+        w_star[none] = 0.5 * (low[none] + high[none])
+        t_star[none] = 0.0
+    return t_star, w_star
+
+
+def solve_qpsolvers(A, b, w_cmd, weights, low, high, solver: str = "osqp", **solver_options) -> np.ndarray:
+    """The same QP, one problem at a time, with a ``qpsolvers`` backend (NaN where it fails).
+
+    For OSQP pass tight tolerances (``eps_abs=1e-10, eps_rel=1e-10, polish=True``) to agree with
+    :func:`solve_batch` to 1e-6; its defaults are accurate to ~1e-3 only.
+    """
+    import qpsolvers
+
+    A = np.asarray(A, dtype=float)
+    b = np.asarray(b, dtype=float)
+    w_cmd = np.asarray(w_cmd, dtype=float)
+    n = A.shape[0]
+    weights = np.broadcast_to(np.asarray(weights, dtype=float), (n, 2))
+    low = np.broadcast_to(np.asarray(low, dtype=float), (n, 2))
+    high = np.broadcast_to(np.asarray(high, dtype=float), (n, 2))
+    out = np.full((n, 2), np.nan)
+    for i in range(n):
+        P = 2.0 * np.diag(weights[i])
+        qv = -2.0 * weights[i] * w_cmd[i]
+        try:
+            sol = qpsolvers.solve_qp(P, qv, A[i], b[i], lb=low[i], ub=high[i], solver=solver, **solver_options)
+        except Exception:  # a backend's failure is reported as NaN, never raised into an episode
+            sol = None
+        if sol is not None and np.all(np.isfinite(sol)):
+            out[i] = sol
+    return out

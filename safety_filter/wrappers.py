@@ -1,0 +1,92 @@
+"""Gymnasium wrappers that filter every action of ``ViableMarine-v0`` (single and native vector env).
+
+The wrapper overrides ``step`` (an ``ActionWrapper`` does not see the state the filter needs): it
+reads the true state, turns the normalised action into the commanded ``(u_r, r)``, filters it,
+steps the env with the safe action, and adds the filter's diagnostics as ``info["safety_filter"]``.
+
+**Which action the learner sees.** The env's ``step`` receives the policy's own (nominal) action:
+from the learner's side the filter is part of the environment, and its transitions are
+``(obs, nominal action, reward, next obs)``. The applied action is in
+``info["safety_filter"]["action_applied"]`` (normalised); ``agents.train --learn-from applied`` puts it
+in an off-policy replay buffer instead. ``correction_penalty`` subtracts
+``penalty * correction^2`` (normalised units) from the reward, to teach the policy to need the filter less.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import VectorWrapper
+
+__all__ = ["SafetyFilterWrapper", "VectorSafetyFilterWrapper"]
+
+
+def _scale(env) -> np.ndarray:
+    cfg = env.unwrapped.config
+    if cfg.action_type != "velocity":
+        raise ValueError("SafetyFilterWrapper needs action_type='velocity' (the filter acts on commanded velocities)")
+    return np.array([cfg.u_max, cfg.r_max])
+
+
+class SafetyFilterWrapper(gym.Wrapper):
+    """Filter every action of a ``ViableMarine-v0`` env.
+
+    :param env: the env (``action_type="velocity"``)
+    :param safety_filter: a :class:`~safety_filter.QPSafetyFilter`, :class:`~safety_filter.SwitchingFilter`
+        or any object with ``filter(state, command) -> (command, info)``
+    :param correction_penalty: reward penalty per squared correction (normalised units), >= 0
+    """
+
+    def __init__(self, env: gym.Env, safety_filter, correction_penalty: float = 0.0):
+        super().__init__(env)
+        if not correction_penalty >= 0:
+            raise ValueError(f"correction_penalty={correction_penalty!r} is not allowed: it must be >= 0")
+        self.safety_filter = safety_filter
+        self.correction_penalty = float(correction_penalty)
+        self._scale = _scale(env)
+
+    def step(self, action):
+        command = np.asarray(action, dtype=np.float64).reshape(2) * self._scale
+        safe, finfo = self.safety_filter.filter(self.env.unwrapped.state, command)
+        applied = np.clip(safe / self._scale, -1.0, 1.0)
+        obs, reward, terminated, truncated, info = self.env.step(applied.astype(np.float32))
+        finfo["action_applied"] = applied
+        info["safety_filter"] = finfo
+        if self.correction_penalty:
+            reward = reward - self.correction_penalty * float(finfo["correction"]) ** 2
+        return obs, reward, terminated, truncated, info
+
+
+class VectorSafetyFilterWrapper(VectorWrapper):
+    """Filter every action of the native vector env, batched (one filter call per step).
+
+    :param env: a :class:`~viable_marine_env.ViableMarineVectorEnv` (``action_type="velocity"``)
+    :param safety_filter: a batched filter (both filters of this package are)
+    :param correction_penalty: reward penalty per squared correction (normalised units), >= 0
+    """
+
+    def __init__(self, env, safety_filter, correction_penalty: float = 0.0):
+        super().__init__(env)
+        if not correction_penalty >= 0:
+            raise ValueError(f"correction_penalty={correction_penalty!r} is not allowed: it must be >= 0")
+        self.safety_filter = safety_filter
+        self.correction_penalty = float(correction_penalty)
+        self._scale = _scale(env)
+
+    def step(self, actions):
+        n = self.num_envs
+        commands = np.asarray(actions, dtype=np.float64).reshape(n, 2) * self._scale
+        safe, finfo = self.safety_filter.filter(self.env.unwrapped.state, commands)
+        applied = np.clip(safe / self._scale, -1.0, 1.0)
+        obs, reward, terminated, truncated, info = self.env.step(applied)
+        finfo["action_applied"] = applied
+        info["safety_filter"] = {**finfo, **{f"_{k}": np.ones(n, dtype=bool) for k in finfo}}
+        info["_safety_filter"] = np.ones(n, dtype=bool)
+        if self.correction_penalty:
+            reward = reward - self.correction_penalty * finfo["correction"] ** 2
+        return obs, reward, terminated, truncated, info
+
+    def __getattr__(self, name: str) -> Any:  # e.g. .state, .config of the base env
+        return getattr(self.env, name)
