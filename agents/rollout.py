@@ -74,9 +74,10 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
         results["length"] += active
         flt = info.get("safety_filter")
         if flt is not None:
-            results["interventions"] += active & flt["intervened"]
-            results["backups"] += active & flt["backup"]
-            results["correction"] += np.where(active, flt["correction"], 0.0)
+            counted = active & info["_safety_filter"]
+            results["interventions"] += counted & flt["intervened"]
+            results["backups"] += counted & flt["backup"]
+            results["correction"] += np.where(counted, flt["correction"], 0.0)
         for key in record:
             if key == "state":
                 traces[key].append(base.state)

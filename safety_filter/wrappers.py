@@ -50,8 +50,8 @@ class SafetyFilterWrapper(gym.Wrapper):
     def step(self, action):
         command = np.asarray(action, dtype=np.float64).reshape(2) * self._scale
         safe, finfo = self.safety_filter.filter(self.env.unwrapped.state, command)
-        applied = np.clip(safe / self._scale, -1.0, 1.0)
-        obs, reward, terminated, truncated, info = self.env.step(applied.astype(np.float32))
+        applied = np.clip(safe / self._scale, -1.0, 1.0).astype(np.float32)  # the env's action dtype
+        obs, reward, terminated, truncated, info = self.env.step(applied)
         finfo["action_applied"] = applied
         info["safety_filter"] = finfo
         if self.correction_penalty:
@@ -78,14 +78,18 @@ class VectorSafetyFilterWrapper(VectorWrapper):
     def step(self, actions):
         n = self.num_envs
         commands = np.asarray(actions, dtype=np.float64).reshape(n, 2) * self._scale
-        safe, finfo = self.safety_filter.filter(self.env.unwrapped.state, commands)
-        applied = np.clip(safe / self._scale, -1.0, 1.0)
+        base = self.env.unwrapped
+        restarting = base.autoreset_envs  # these sub-envs start an episode: their action is ignored
+        safe, finfo = self.safety_filter.filter(base.state, commands)
+        applied = np.clip(safe / self._scale, -1.0, 1.0).astype(np.float32)  # the env's action dtype
         obs, reward, terminated, truncated, info = self.env.step(applied)
         finfo["action_applied"] = applied
-        info["safety_filter"] = {**finfo, **{f"_{k}": np.ones(n, dtype=bool) for k in finfo}}
-        info["_safety_filter"] = np.ones(n, dtype=bool)
         if self.correction_penalty:
-            reward = reward - self.correction_penalty * finfo["correction"] ** 2
+            reward = reward - self.correction_penalty * np.where(restarting, 0.0, finfo["correction"]) ** 2
+        if not restarting.all():  # as SyncVectorEnv of SafetyFilterWrapper envs: masked per sub-env
+            mask = ~restarting
+            info["safety_filter"] = {**finfo, **{f"_{k}": mask.copy() for k in finfo}}
+            info["_safety_filter"] = mask
         return obs, reward, terminated, truncated, info
 
     def __getattr__(self, name: str) -> Any:  # e.g. .state, .config of the base env

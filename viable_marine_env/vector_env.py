@@ -108,6 +108,13 @@ class ViableMarineVectorEnv(VectorEnv):
         return self._S.T.copy()
 
     @property
+    def autoreset_envs(self) -> np.ndarray:
+        """Sub-envs whose next ``step`` starts a new episode (NEXT_STEP autoreset): their action is ignored."""
+        if self.autoreset_mode != AutoresetMode.NEXT_STEP:
+            return np.zeros(self.num_envs, dtype=bool)
+        return self._prev_done.copy()
+
+    @property
     def current(self) -> tuple[np.ndarray, np.ndarray]:
         """Speed and direction of each sub-env's current during the coming step."""
         return self._speed.copy(), self._direction.copy()
