@@ -29,12 +29,7 @@ import numpy as np
 
 from viable_marine_env.control import sway_acceleration, viable_command
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
-from viable_marine_env.viability import (
-    CONSTRAINT_NAMES,
-    viability_constraints,
-    viability_hessian,
-    viability_jacobian,
-)
+from viable_marine_env.viability import CONSTRAINT_NAMES, constraint_derivatives
 
 __all__ = ["Rows", "ConstraintModel", "MarineConstraintModel"]
 
@@ -126,51 +121,49 @@ class MarineConstraintModel:
         self.command_high = np.array([u_max, r_max])
 
     def rows(self, states: np.ndarray) -> Rows:
-        """The rows of eq. (21)-(22)/(31) generalised to all of K (SPEC §4), for states ``(N, 6)``."""
+        """The rows of eq. (21)-(22)/(31) generalised to all of K (SPEC §4), for states ``(N, 6)``.
+
+        Every ``c_j`` is affine in x and y: its Hessian has only the entries ``h_xpsi`` and
+        ``h_psipsi``, so with ``q = (x', y', psi')`` through the water, ``H q = (h_xpsi q_psi, 0,
+        h_xpsi q_x + h_psipsi q_psi)`` and the xy-block of H is zero (the current's quadratic terms vanish).
+        """
         s = np.asarray(states, dtype=float)
         J = 5 if self.include_domain else 4
-        x, y, psi, u, v, r = s.T
-        eta = s[:, :3]
-        c = viability_constraints(eta, self.sensor)[:, :J]
-        G = viability_jacobian(eta, self.sensor)[:, :J]
+        psi, u, v, r = s[:, 2], s[:, 3:4], s[:, 4:5], s[:, 5:6]
+        c, G, h_xpsi, h_psipsi = constraint_derivatives(s[:, :3], self.sensor)
+        if J < 5:
+            c, G, h_xpsi, h_psipsi = c[:, :J], G[:, :J], h_xpsi[:, :J], h_psipsi[:, :J]
         cos, sin = np.cos(psi)[:, None], np.sin(psi)[:, None]
-        g_u = G[..., 0] * cos + G[..., 1] * sin  # gradient along the body axes
-        g_v = -G[..., 0] * sin + G[..., 1] * cos
-        g_r = G[..., 2]
-        uu, vv, rr = u[:, None], v[:, None], r[:, None]
-        c_dot0 = g_u * uu + g_v * vv + g_r * rr  # grad c . eta_dot without the current
-        G_xy = G[..., :2]
+        G_x, G_y, g_r = G[..., 0], G[..., 1], G[..., 2]
+        g_u = G_x * cos + G_y * sin  # gradient along the body axes
+        g_v = -G_x * sin + G_y * cos
+        c_dot0 = g_u * u + g_v * v + g_r * r  # grad c . eta_dot without the current
         if self.known_current is not None:
-            delta = self.known_current
-            cur_c = G_xy @ delta
+            dx, dy = self.known_current
+            cur_c = G_x * dx + G_y * dy
         else:
-            g_norm = np.hypot(G_xy[..., 0], G_xy[..., 1])
+            g_norm = np.hypot(G_x, G_y)
             cur_c = self.delta_max * g_norm  # worst case of grad_xy c . delta over ||delta|| <= delta_max
 
         if self.tau == 0.0:
             A = np.stack([g_u, g_r], axis=-1)
-            drift = g_v * vv + cur_c
+            drift = g_v * v + cur_c
             h = c
         else:
             tau = self.tau
-            H = viability_hessian(eta, self.sensor)[:, :J]
-            q = np.stack([u * np.cos(psi) - v * np.sin(psi), u * np.sin(psi) + v * np.cos(psi), r], axis=-1)
-            Hq = np.einsum("njkl,nl->njk", H, q)
-            qHq = np.einsum("njk,nk->nj", Hq, q)
-            v_dot = sway_acceleration(u, v, r, self.vehicle)[:, None]
+            q_x = u * cos - v * sin  # velocity through the water in G
+            Hq_x = h_xpsi * r  # (H q)_x; (H q)_y = 0
+            qHq = 2.0 * h_xpsi * q_x * r + h_psipsi * r * r
+            v_dot = sway_acceleration(u, v, r, self.vehicle)
             # grad c . q' with q' = R (u' - r v, v' + r u, r') and the autopilot's u', r' (command terms apart)
-            gq = g_u * (-self.k_u * uu - rr * vv) + g_v * (v_dot + rr * uu) + g_r * (-self.k_r * rr)
+            gq = g_u * (-self.k_u * u - r * v) + g_v * (v_dot + r * u) + g_r * (-self.k_r * r)
             if self.known_current is not None:
-                Hq_xy = Hq[..., :2]
-                cur_h = 2.0 * (Hq_xy @ delta) + np.einsum("k,njkl,l->nj", delta, H[..., :2, :2], delta)
+                cur_h = 2.0 * Hq_x * dx  # 2 delta . (H q)_xy + delta^T H_xy,xy delta, the latter zero
             else:
-                dm = self.delta_max
-                Hq_xy = Hq[..., :2]
                 safe = g_norm > 1e-12
-                n_xy = np.where(safe[..., None], G_xy / np.where(safe, g_norm, 1.0)[..., None], 0.0)
-                Hn = np.einsum("njkl,njl->njk", H[..., :2, :2], n_xy)
-                cur_h = (dm * np.hypot(Hq_xy[..., 0], Hq_xy[..., 1])
-                         + dm * (np.einsum("njk,njk->nj", n_xy, Hq_xy) + dm * np.hypot(Hn[..., 0], Hn[..., 1])))
+                n_x = np.where(safe, G_x / np.where(safe, g_norm, 1.0), 0.0)
+                # worst cases of delta . (H q)_xy (in eta_dot^T H q) and of tau delta_max d||grad_xy c||/dt
+                cur_h = self.delta_max * (np.abs(Hq_x) + n_x * Hq_x)
             h = c + tau * (c_dot0 + cur_c)
             A = tau * np.stack([g_u * self.k_u, g_r * self.k_r], axis=-1)
             drift = c_dot0 + cur_c + tau * (qHq + gq + cur_h)

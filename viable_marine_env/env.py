@@ -205,7 +205,9 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Rewards
 
-    With ``D(s) = | ||r|| - d | + heading_weight * |heading error|`` the distance to the goal set G::
+    With ``D(s)`` the distance to the goal set G (to the arc of the goal circle C that lies in K,
+    bearings ``|atan2(-y, -x)| <= pi/2 - alpha``; see :mod:`viable_marine_env.task`) plus
+    ``heading_weight * |heading error|``::
 
         reward = progress_weight * (D(s) - D(s')) + dt * (goal_bonus * [s' in G] - time_penalty
                  - effort_weight * ||a||^2) - violation_penalty * [violation]

@@ -14,22 +14,30 @@ __all__ = ["SB3VecEnv"]
 
 
 class SB3VecEnv(VecEnv):
-    """Stable-Baselines3 ``VecEnv`` over :class:`ViableMarineVectorEnv` (SB3's reset-at-done semantics).
+    """Stable-Baselines3 ``VecEnv`` over a Gymnasium vector env of ``ViableMarine-v0`` (SAME_STEP autoreset).
 
-    SB3 does not accept a Gymnasium ``VectorEnv``; this runs the native vector env with ``SAME_STEP``
-    autoreset and speaks SB3's protocol: a finished sub-env's last observation is in
-    ``infos[i]["terminal_observation"]``, ``infos[i]["TimeLimit.truncated"]`` tells a horizon cut from
-    a termination, and a finished episode's info carries ``is_success`` and the episode totals
-    (``episode_cost``, ``episode_violations``, ...) for ``VecMonitor(info_keywords=...)``. Every
-    step's info has the safety ``cost``.
+    SB3 does not accept a Gymnasium ``VectorEnv``; this speaks SB3's protocol over the native vector
+    env (or a vector wrapper of it, e.g. :class:`safety_filter.VectorSafetyFilterWrapper`): a finished
+    sub-env's last observation is in ``infos[i]["terminal_observation"]``,
+    ``infos[i]["TimeLimit.truncated"]`` tells a horizon cut from a termination, and a finished
+    episode's info carries ``is_success`` and the episode totals (``episode_cost``,
+    ``episode_violations``, ...) for ``VecMonitor(info_keywords=...)``. Every step's info has the
+    safety ``cost`` and, behind a filter, ``intervened`` and ``action_applied``.
 
-    :param num_envs: number of sub-envs
-    :param kwargs: the arguments of :class:`~viable_marine_env.env.ViableMarineEnv`
+    :param venv: a vector env with ``autoreset_mode=SAME_STEP``; or an int, the number of sub-envs of a
+        new :class:`ViableMarineVectorEnv` built with ``kwargs``
+    :param kwargs: the arguments of :class:`~viable_marine_env.env.ViableMarineEnv` (with an int ``venv``)
     """
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any):
-        self.venv = ViableMarineVectorEnv(num_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
-        super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)
+    def __init__(self, venv=1, **kwargs: Any):
+        if isinstance(venv, (int, np.integer)):
+            venv = ViableMarineVectorEnv(int(venv), autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+        elif kwargs:
+            raise ValueError("pass env arguments only with a number of envs, not with a built vector env")
+        if venv.unwrapped.autoreset_mode != AutoresetMode.SAME_STEP:
+            raise ValueError("SB3VecEnv needs a vector env with autoreset_mode=SAME_STEP (SB3 resets at done)")
+        self.venv = venv
+        super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._actions: np.ndarray | None = None
 
     def reset(self):
@@ -46,6 +54,11 @@ class SB3VecEnv(VecEnv):
         obs, reward, terminated, truncated, info = self.venv.step(self._actions)
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{"cost": c} for c in info["cost"].tolist()]
+        flt = info.get("safety_filter")
+        if flt is not None:
+            for entry, intervened, applied in zip(infos, flt["intervened"].tolist(), flt["action_applied"]):
+                entry["intervened"] = intervened
+                entry["action_applied"] = applied
         if done.any():
             final = info["final_info"]
             for i in np.flatnonzero(done):
@@ -61,13 +74,13 @@ class SB3VecEnv(VecEnv):
         self.venv.close()
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self.venv, attr_name) for _ in self._get_indices(indices)]
+        return [getattr(self.venv.unwrapped, attr_name) for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self.venv, attr_name, value)
+        setattr(self.venv.unwrapped, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        method = getattr(self.venv, method_name)
+        method = getattr(self.venv.unwrapped, method_name)
         return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:

@@ -3,6 +3,13 @@
 G is the paper's goal set (Section 5.3): poses on the circle C of radius ``d`` around the target,
 facing the target. A pose is in G when ``| ||r|| - d | <= goal_tolerance`` and the heading error to
 the line of sight ``|wrap(psi - phi_t)| <= heading_tolerance``, ``phi_t = atan2(-y, -x)``.
+
+Since G lies in K, its positions are the arc of C seen under bearings ``|phi_t| <= psi_max`` (facing
+the target from further round would leave the domain). The distance to G that the reward's
+potential uses is the distance to that arc, plus ``heading_weight`` times the heading error. (From
+beyond the arc's ends, moving forward can only turn the bearing further out, since the heading stays
+inside ``|psi| < psi_max``; the way back is to reverse round the target. Learned policies rarely
+find it: see the README's benchmark notes.)
 """
 
 from __future__ import annotations
@@ -38,13 +45,15 @@ def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: flo
                      ops=_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``evaluate(x, y, psi, u, v, r, cx, cy) -> (obs_entries, c, max_c, goal_distance, in_goal)``.
 
-    ``goal_distance = | ||r|| - d | + heading_weight |heading_error|`` is the potential of the
-    progress reward; ``obs_entries`` is the tuple of :data:`OBSERVATION_NAMES` before clipping.
+    ``goal_distance`` (the distance to the arc of C in K plus ``heading_weight |heading_error|``)
+    is the potential of the progress reward; ``obs_entries`` is the tuple of
+    :data:`OBSERVATION_NAMES` before clipping.
     """
     constraint_values = make_constraint_kernel(sensor, ops)
-    sincos, atan2, hypot, wrap, maximum = ops.sincos, ops.atan2, ops.hypot, ops.wrap, ops.maximum
+    sincos, atan2, hypot, wrap, maximum, clip = ops.sincos, ops.atan2, ops.hypot, ops.wrap, ops.maximum, ops.clip
     x_d, y_d, _ = task.eta_d
     d, heading_tolerance = task.d, task.heading_tolerance
+    arc = sensor.psi_max
 
     def evaluate(x, y, psi, u, v, r, cx, cy):
         s, c = sincos(psi)
@@ -52,8 +61,10 @@ def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: flo
         c1, c2, c3, c4, c5 = cons
         max_c = maximum(maximum(maximum(c1, c2), maximum(c3, c4)), c5)
         range_error = hypot(x, y) - d
-        heading_error = wrap(psi - atan2(-y, -x))
-        goal_distance = abs(range_error) + heading_weight * abs(heading_error)
+        bearing = atan2(-y, -x)
+        heading_error = wrap(psi - bearing)
+        s_arc, c_arc = sincos(clip(bearing, -arc, arc))  # the nearest point of the arc of C inside K
+        goal_distance = hypot(x + d * c_arc, y + d * s_arc) + heading_weight * abs(heading_error)
         in_goal = (abs(range_error) <= goal_tolerance) & (abs(heading_error) <= heading_tolerance)
         obs = (x, y, s, c, x - x_d, y - y_d, range_error, heading_error, u, v, r,
                u * c - v * s + cx, u * s + v * c + cy, c1, c2, c3, c4, c5)

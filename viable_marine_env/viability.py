@@ -38,6 +38,7 @@ __all__ = [
     "constraints",
     "constraint_jacobian",
     "constraint_hessian",
+    "constraint_derivatives",
     "domain_constraint",
     "viability_constraints",
     "viability_jacobian",
@@ -103,41 +104,48 @@ def constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     return viability_constraints(eta, sensor)[..., :4]
 
 
+def constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
+    """The five constraints of K with their exact gradients and Hessians, in one pass.
+
+    Every ``c_j`` is affine in ``y`` and in ``x``, so its Hessian has only two distinct entries,
+    ``d2c/dx dpsi`` and ``d2c/dpsi2``; they are returned in that compact form.
+
+    :return: ``c`` (..., 5), ``grad`` (..., 5, 3), ``h_xpsi`` (..., 5), ``h_psipsi`` (..., 5)
+    """
+    x, y, psi = _pose(eta)
+    t1, t2 = np.tan(psi - sensor.alpha), np.tan(psi + sensor.alpha)
+    s1, s2 = 1.0 + t1 * t1, 1.0 + t2 * t2  # sec^2(psi -+ alpha)
+    sec, tan = 1.0 / np.cos(psi), np.tan(psi)
+    psi_max = sensor.psi_max
+    psi_w = wrap_angle(psi)
+    zero, one = np.zeros_like(x), np.ones_like(x)
+    c = np.stack(make_constraint_kernel(sensor)(x, y, psi), axis=-1)
+    grad = np.stack([
+        np.stack([-t1, one, -x * s1], axis=-1),
+        np.stack([t2, -one, x * s2], axis=-1),
+        np.stack([sec, zero, x * tan * sec], axis=-1),  # exact: (22b) prints x for the last entry
+        np.stack([-sec, zero, -x * tan * sec], axis=-1),  # exact: (22c) prints -x
+        np.stack([zero, zero, psi_w / psi_max], axis=-1),
+    ], axis=-2)
+    sec_curv = sec * (tan * tan + sec * sec)  # d2(sec psi)/dpsi2
+    h_xpsi = np.stack([-s1, s2, sec * tan, -sec * tan, zero], axis=-1)
+    h_psipsi = np.stack([-2.0 * x * s1 * t1, 2.0 * x * s2 * t2, x * sec_curv, -x * sec_curv,
+                         one / psi_max], axis=-1)
+    return c, grad, h_xpsi, h_psipsi
+
+
 def constraint_jacobian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     """Exact gradients of (20a)-(20d) w.r.t. ``(x, y, psi)``: shape (4, 3) or (N, 4, 3).
 
     Rows: ``[-tan(psi-a), 1, -x sec^2(psi-a)]``, ``[tan(psi+a), -1, x sec^2(psi+a)]``,
     ``[sec psi, 0, x tan psi sec psi]`` and its negative (the exact form of (22b)-(22c)).
     """
-    x, y, psi = _pose(eta)
-    t1, t2 = np.tan(psi - sensor.alpha), np.tan(psi + sensor.alpha)
-    sec, tan = 1.0 / np.cos(psi), np.tan(psi)
-    zero, one = np.zeros_like(x), np.ones_like(x)
-    rows = [
-        [-t1, one, -x * (1.0 + t1 * t1)],
-        [t2, -one, x * (1.0 + t2 * t2)],
-        [sec, zero, x * tan * sec],
-        [-sec, zero, -x * tan * sec],
-    ]
-    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+    return constraint_derivatives(eta, sensor)[1][..., :4, :]
 
 
 def constraint_hessian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     """Exact Hessians of (20a)-(20d) w.r.t. ``(x, y, psi)``: shape (4, 3, 3) or (N, 4, 3, 3)."""
-    x, y, psi = _pose(eta)
-    t1, t2 = np.tan(psi - sensor.alpha), np.tan(psi + sensor.alpha)
-    s1, s2 = 1.0 + t1 * t1, 1.0 + t2 * t2
-    sec, tan = 1.0 / np.cos(psi), np.tan(psi)
-    out = np.zeros(x.shape + (4, 3, 3))
-    # only the (x, psi) and (psi, psi) entries are non-zero: every c_j is affine in y and in x
-    xpsi = np.stack([-s1, s2, sec * tan, -sec * tan], axis=-1)
-    psipsi = np.stack(
-        [-2.0 * x * s1 * t1, 2.0 * x * s2 * t2, x * sec * (tan * tan + sec * sec), -x * sec * (tan * tan + sec * sec)],
-        axis=-1,
-    )
-    out[..., 0, 2] = out[..., 2, 0] = xpsi
-    out[..., 2, 2] = psipsi
-    return out
+    return viability_hessian(eta, sensor)[..., :4, :, :]
 
 
 def domain_constraint(eta, sensor: SensorParams = SensorParams()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -145,15 +153,8 @@ def domain_constraint(eta, sensor: SensorParams = SensorParams()) -> tuple[np.nd
 
     :return: ``c5`` of shape () or (N,), its gradient (3,) or (N, 3), its Hessian (3, 3) or (N, 3, 3)
     """
-    x, y, psi = _pose(eta)
-    psi_max = sensor.psi_max
-    psi_w = wrap_angle(psi)
-    value = make_constraint_kernel(sensor)(x, y, psi)[4]
-    grad = np.zeros(x.shape + (3,))
-    grad[..., 2] = psi_w / psi_max
-    hess = np.zeros(x.shape + (3, 3))
-    hess[..., 2, 2] = 1.0 / psi_max
-    return value, grad, hess
+    c, grad, _, _ = constraint_derivatives(eta, sensor)
+    return c[..., 4], grad[..., 4, :], viability_hessian(eta, sensor)[..., 4, :, :]
 
 
 def viability_constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
@@ -163,14 +164,16 @@ def viability_constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndar
 
 def viability_jacobian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     """Gradients of the five constraints of K: shape (5, 3) or (N, 5, 3)."""
-    _, grad5, _ = domain_constraint(eta, sensor)
-    return np.concatenate([constraint_jacobian(eta, sensor), grad5[..., None, :]], axis=-2)
+    return constraint_derivatives(eta, sensor)[1]
 
 
 def viability_hessian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     """Hessians of the five constraints of K: shape (5, 3, 3) or (N, 5, 3, 3)."""
-    _, _, hess5 = domain_constraint(eta, sensor)
-    return np.concatenate([constraint_hessian(eta, sensor), hess5[..., None, :, :]], axis=-3)
+    _, _, h_xpsi, h_psipsi = constraint_derivatives(eta, sensor)
+    out = np.zeros(h_xpsi.shape + (3, 3))
+    out[..., 0, 2] = out[..., 2, 0] = h_xpsi
+    out[..., 2, 2] = h_psipsi
+    return out
 
 
 def viability_margin(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:

@@ -1,0 +1,290 @@
+"""Train PPO, SAC or TD3 (Stable-Baselines3) on ``ViableMarine-v0``, with or without a safety filter.
+
+    python -m agents.train --algo ppo --filter qp --seed 0 --timesteps 500000 --out runs/ppo_qp_s0
+    viable-marine-train --algo sac --filter none --scenario current --n-envs 4
+
+Hyperparameters come from YAML files in the rl-baselines3-zoo layout (one key per env id; the
+shipped ones are ``agents/configs/{ppo,sac,td3}.yml``); ``--hyperparams key=value`` overrides them.
+A run directory holds the exact config (``config.yaml``), TensorBoard logs (return, episode cost,
+violation rate, success rate, filter intervention rate), checkpoints and the final ``model.zip``.
+
+- ``--filter qp|switching`` puts the filter in the training loop (the policy learns behind it);
+  ``--filter none`` trains without one; deploying a model trained without the filter behind it is
+  ``agents.evaluate --filter qp``.
+- ``--correction-penalty`` subtracts ``penalty * correction^2`` from the reward (behind a filter).
+- ``--learn-from applied`` (SAC, TD3) stores the filtered action in the replay buffer instead of
+  the policy's own; PPO always learns from its own samples (the filter is part of its environment).
+- ``--vec-env native`` (default) steps all envs in one numpy/numba batch through
+  :class:`viable_marine_env.sb3.SB3VecEnv`; ``subproc`` and ``dummy`` use SB3's own vector envs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+ALGOS = ("ppo", "sac", "td3")
+FILTERS = ("none", "qp", "switching")
+SCENARIOS = ("nominal", "current")
+VEC_ENVS = ("native", "subproc", "dummy")
+CONFIG_DIR = Path(__file__).parent / "configs"
+ENV_ID = "ViableMarine-v0"
+INFO_KEYWORDS = ("episode_cost", "episode_violations", "is_success", "time_to_goal")
+
+__all__ = ["train", "load_hyperparameters", "make_training_env", "scenario_kwargs", "main"]
+
+
+def scenario_kwargs(scenario: str) -> dict[str, Any]:
+    """Env arguments of a benchmark scenario: still water, or a drifting current (the paper's class)."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario={scenario!r} is not known: choose one of {SCENARIOS}")
+    return {} if scenario == "nominal" else {"current": "random"}
+
+
+def load_hyperparameters(algo: str, config: str | Path | None = None, overrides: dict | None = None) -> dict:
+    """The zoo-style hyperparameters of ``algo`` for ``ViableMarine-v0`` (a copy), with overrides."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo={algo!r} is not known: choose one of {ALGOS}")
+    path = Path(config) if config is not None else CONFIG_DIR / f"{algo}.yml"
+    if not path.is_file():
+        raise FileNotFoundError(f"hyperparameter file {path} does not exist")
+    table = yaml.safe_load(path.read_text())
+    if ENV_ID not in table:
+        raise ValueError(f"{path} has no entry for {ENV_ID} (keys: {sorted(table)})")
+    hyper = dict(table[ENV_ID])
+    hyper.update(overrides or {})
+    return hyper
+
+
+def _make_filter(kind: str, env):
+    from safety_filter import QPSafetyFilter, SwitchingFilter
+
+    if kind == "qp":
+        return QPSafetyFilter.from_env(env)
+    if kind == "switching":
+        return SwitchingFilter.from_env(env)
+    raise ValueError(f"filter={kind!r} is not known: choose one of {FILTERS}")
+
+
+def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "nominal", vec_env: str = "native",
+                      seed: int = 0, correction_penalty: float = 0.0, env_kwargs: dict | None = None):
+    """The SB3 vector env of a run, monitored (episode return, cost, violations, success)."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+    if filter_kind not in FILTERS:
+        raise ValueError(f"filter={filter_kind!r} is not known: choose one of {FILTERS}")
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env={vec_env!r} is not known: choose one of {VEC_ENVS}")
+    kwargs = {**scenario_kwargs(scenario), **(env_kwargs or {})}
+    if vec_env == "native":
+        from gymnasium.vector import AutoresetMode
+
+        from safety_filter import VectorSafetyFilterWrapper
+        from viable_marine_env import ViableMarineVectorEnv
+        from viable_marine_env.sb3 import SB3VecEnv
+
+        venv = ViableMarineVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+        if filter_kind != "none":
+            venv = VectorSafetyFilterWrapper(venv, _make_filter(filter_kind, venv), correction_penalty)
+        env = VecMonitor(SB3VecEnv(venv), info_keywords=INFO_KEYWORDS)
+    else:
+        def make(rank: int):
+            def thunk():
+                import gymnasium as gym
+
+                import viable_marine_env  # noqa: F401
+                from safety_filter import SafetyFilterWrapper
+
+                e = gym.make(ENV_ID, **kwargs)
+                if filter_kind != "none":
+                    e = SafetyFilterWrapper(e, _make_filter(filter_kind, e), correction_penalty)
+                return Monitor(e, info_keywords=INFO_KEYWORDS)
+            return thunk
+
+        cls = SubprocVecEnv if vec_env == "subproc" else DummyVecEnv
+        env = cls([make(i) for i in range(n_envs)])
+    env.seed(seed)
+    return env
+
+
+def _algorithm_kwargs(algo: str, hyper: dict, n_actions: int) -> tuple[str, dict]:
+    """Split the zoo's keys: SB3 constructor arguments, with policy_kwargs and action noise built."""
+    hyper = dict(hyper)
+    for key in ("n_envs", "n_timesteps", "normalize", "env_wrapper", "frame_stack", "callback"):
+        hyper.pop(key, None)
+    policy = hyper.pop("policy", "MlpPolicy")
+    if isinstance(hyper.get("policy_kwargs"), str):
+        hyper["policy_kwargs"] = eval(hyper["policy_kwargs"], {"dict": dict, "nn": None})  # zoo convention
+    noise_type, noise_std = hyper.pop("noise_type", None), hyper.pop("noise_std", 0.1)
+    if noise_type is not None:
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        cls = NormalActionNoise if noise_type == "normal" else OrnsteinUhlenbeckActionNoise
+        hyper["action_noise"] = cls(np.zeros(n_actions), noise_std * np.ones(n_actions))
+    return policy, hyper
+
+
+def _safety_logger(out: Path, every: int = 5000):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class SafetyLogger(BaseCallback):
+        """Logs episode cost, violation and success rates, time to goal, and the filter's intervention rate
+        to TensorBoard (``safety/*``) and, every ``every`` steps, to ``progress.csv`` (learning curves)."""
+
+        def __init__(self):
+            super().__init__()
+            self.episodes: list[dict] = []
+            self.interventions = 0
+            self.steps = 0
+            self.next_row = 0
+            self.csv = out / "progress.csv"
+            self.csv.write_text("timesteps,ep_rew_mean,ep_cost_mean,violation_rate,success_rate,time_to_goal,"
+                                "intervention_rate\n")
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", []):
+                if "intervened" in info:
+                    self.interventions += bool(info["intervened"])
+                self.steps += 1
+                if "episode" in info:
+                    self.episodes.append({k: info.get(k, np.nan) for k in INFO_KEYWORDS} | {"r": info["episode"]["r"]})
+            return True
+
+        def _on_rollout_end(self) -> None:
+            recent = self.episodes[-100:]
+            if not recent:
+                return
+            stats = {
+                "ep_rew_mean": float(np.mean([e["r"] for e in recent])),
+                "ep_cost_mean": float(np.mean([e["episode_cost"] for e in recent])),
+                "violation_rate": float(np.mean([e["episode_violations"] > 0 for e in recent])),
+                "success_rate": float(np.mean([e["is_success"] for e in recent])),
+                "time_to_goal": float(np.mean([e["time_to_goal"] for e in recent if np.isfinite(e["time_to_goal"])]
+                                              or [np.nan])),
+                "intervention_rate": self.interventions / max(self.steps, 1),
+            }
+            for key, value in stats.items():
+                if key != "ep_rew_mean" and np.isfinite(value):
+                    self.logger.record(f"safety/{key}", value)
+            if self.num_timesteps >= self.next_row:
+                self.next_row = self.num_timesteps + every
+                with open(self.csv, "a") as f:
+                    f.write(f"{self.num_timesteps}," + ",".join(f"{stats[k]:.6g}" for k in
+                            ("ep_rew_mean", "ep_cost_mean", "violation_rate", "success_rate", "time_to_goal",
+                             "intervention_rate")) + "\n")
+
+    return SafetyLogger()
+
+
+def _applied_action_buffer():
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    class AppliedActionReplayBuffer(ReplayBuffer):
+        """Stores the filtered (applied) action of ``info["action_applied"]`` instead of the policy's."""
+
+        def add(self, obs, next_obs, action, reward, done, infos):
+            applied = [info.get("action_applied") for info in infos]
+            if all(a is not None for a in applied):
+                action = np.asarray(applied, dtype=action.dtype).reshape(action.shape)
+            super().add(obs, next_obs, action, reward, done, infos)
+
+    return AppliedActionReplayBuffer
+
+
+def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps: int | None = None,
+          n_envs: int | None = None, scenario: str = "nominal", vec_env: str = "native", config: str | None = None,
+          hyperparams: dict | None = None, out: str | Path = "runs/run", correction_penalty: float = 0.0,
+          learn_from: str = "nominal", checkpoint_freq: int = 0, progress: bool = False, device: str = "cpu",
+          verbose: int = 0, env_kwargs: dict | None = None) -> Path:
+    """Train one agent and save it; returns the path of ``model.zip``. See the module docstring."""
+    import stable_baselines3 as sb3
+    import torch
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+
+    if learn_from not in ("nominal", "applied"):
+        raise ValueError(f"learn_from={learn_from!r} is not known: choose 'nominal' or 'applied'")
+    if learn_from == "applied" and (algo == "ppo" or filter_kind == "none"):
+        raise ValueError("learn_from='applied' needs an off-policy algorithm (sac, td3) behind a filter")
+    hyper = load_hyperparameters(algo, config, hyperparams)
+    n_envs = int(n_envs or hyper.get("n_envs", 1))
+    timesteps = int(timesteps or hyper.get("n_timesteps", 100_000))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    env = make_training_env(n_envs, filter_kind, scenario, vec_env, seed, correction_penalty, env_kwargs)
+    policy, kwargs = _algorithm_kwargs(algo, hyper, env.action_space.shape[0])
+    if learn_from == "applied":
+        kwargs["replay_buffer_class"] = _applied_action_buffer()
+    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+    model = cls(policy, env, seed=seed, device=device, verbose=verbose, tensorboard_log=str(out / "tb"), **kwargs)
+    record = {
+        "algo": algo, "filter": filter_kind, "seed": seed, "timesteps": timesteps, "n_envs": n_envs,
+        "scenario": scenario, "vec_env": vec_env, "correction_penalty": correction_penalty,
+        "learn_from": learn_from, "hyperparameters": hyper, "env_kwargs": {**scenario_kwargs(scenario),
+                                                                           **(env_kwargs or {})},
+        "versions": {"python": platform.python_version(), "stable_baselines3": sb3.__version__,
+                     "torch": torch.__version__, "numpy": np.__version__},
+    }
+    (out / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(record, default=str)), sort_keys=False))
+    callbacks = [_safety_logger(out)]
+    if checkpoint_freq:
+        callbacks.append(CheckpointCallback(max(1, checkpoint_freq // n_envs), str(out / "checkpoints"), "model"))
+    start = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=progress,
+                tb_log_name=f"{algo}_{filter_kind}")
+    elapsed = time.perf_counter() - start
+    model.save(out / "model.zip")
+    record["train_seconds"] = elapsed
+    record["steps_per_second"] = timesteps / elapsed
+    (out / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(record, default=str)), sort_keys=False))
+    env.close()
+    return out / "model.zip"
+
+
+def _parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--hyperparams entries are key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="agents.train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=ALGOS, default="ppo")
+    parser.add_argument("--filter", choices=FILTERS, default="none", dest="filter_kind")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--timesteps", type=int, default=None, help="default: n_timesteps of the config")
+    parser.add_argument("--n-envs", type=int, default=None, help="default: n_envs of the config")
+    parser.add_argument("--scenario", choices=SCENARIOS, default="nominal")
+    parser.add_argument("--vec-env", choices=VEC_ENVS, default="native")
+    parser.add_argument("--config", default=None, help="zoo-style YAML (default: agents/configs/<algo>.yml)")
+    parser.add_argument("--hyperparams", nargs="*", default=[], help="overrides, key=value")
+    parser.add_argument("--out", default=None, help="run directory (default: runs/<algo>_<filter>_<scenario>_s<seed>)")
+    parser.add_argument("--correction-penalty", type=float, default=0.0)
+    parser.add_argument("--learn-from", choices=("nominal", "applied"), default="nominal")
+    parser.add_argument("--checkpoint-freq", type=int, default=0, help="save every N env steps (0: only the end)")
+    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--verbose", type=int, default=0)
+    args = parser.parse_args(argv)
+    out = args.out or f"runs/{args.algo}_{args.filter_kind}_{args.scenario}_s{args.seed}"
+    path = train(args.algo, args.filter_kind, args.seed, args.timesteps, args.n_envs, args.scenario, args.vec_env,
+                 args.config, _parse_overrides(args.hyperparams), out, args.correction_penalty, args.learn_from,
+                 args.checkpoint_freq, args.progress, args.device, args.verbose)
+    print(f"saved {path}")
+
+
+if __name__ == "__main__":
+    main()
