@@ -104,7 +104,8 @@ class QPSafetyFilter:
 
     @classmethod
     def from_env(cls, env, solver: str = "exact", *, gamma: float = 1.0, weights=None, current="auto",
-                 delta_max: float | None = None, sampled_data_margin: float | None = None, lag: bool = True,
+                 delta_max: float | None = None, sampled_data_margin: float | None = None,
+                 sampled_data_scale: float | None = None, lag: bool = True,
                  lag_time_constant: float | None = None, include_domain: bool = True, backup: str = "relaxed",
                  **solver_options: Any) -> "QPSafetyFilter":
         """The filter for a ``ViableMarine-v0`` env (or its vector env), from its parameters.
@@ -114,6 +115,9 @@ class QPSafetyFilter:
             known ``(V_c, beta_c)``
         :param sampled_data_margin: tightening of the rows for the held command; None: the default
             of :func:`default_sampled_data_margin` for the env's control period
+        :param sampled_data_scale: tightening proportional to each row's norm (see
+            :class:`~safety_filter.model.MarineConstraintModel`); None: the default of
+            :func:`default_sampled_data_margin`
         :param lag: write the rows on the autopilot's first-order tracking (a second-order CBF);
             ``False``: the plain first-order rows on the command, as in the paper
         """
@@ -124,12 +128,14 @@ class QPSafetyFilter:
             current = None if cfg.current.delta_max == 0.0 else "robust"
         if delta_max is None:
             delta_max = cfg.delta_max
-        if sampled_data_margin is None:
-            sampled_data_margin = default_sampled_data_margin(cfg.dt)
+        default_margin, default_scale = default_sampled_data_margin(cfg.dt)
+        sampled_data_margin = default_margin if sampled_data_margin is None else sampled_data_margin
+        sampled_data_scale = default_scale if sampled_data_scale is None else sampled_data_scale
         model = MarineConstraintModel(
             cfg.vehicle, cfg.sensor, u_max=cfg.u_max, r_max=cfg.r_max, gamma=gamma, k_u=cfg.k_u, k_r=cfg.k_r,
             lag_time_constant=(lag_time_constant if lag else 0.0), current=current, delta_max=delta_max,
-            sampled_data_margin=sampled_data_margin, include_domain=include_domain, task=cfg.task)
+            sampled_data_margin=sampled_data_margin, sampled_data_scale=sampled_data_scale,
+            include_domain=include_domain, task=cfg.task)
         return cls(model, solver=solver, weights=weights, backup=backup, **solver_options)
 
     def filter(self, state, command) -> tuple[np.ndarray, dict[str, Any]]:
@@ -193,9 +199,17 @@ class QPSafetyFilter:
         }
 
 
-def default_sampled_data_margin(dt: float) -> float:
-    """The rows' tightening for a command held over ``dt`` [units of h', 1/s times the constraint]."""
-    return 0.1 * dt
+def default_sampled_data_margin(dt: float) -> tuple[float, float]:
+    """The rows' tightening for a command held over ``dt``: ``(0.1 dt, 0.4 dt)``, i.e. at dt = 0.05 s a
+    margin of 0.005 (units of h') plus 2% of each row's norm in normalised command units.
+
+    Both scale with the period, as the drift of a row's derivative within it does. Their values come
+    from the Monte-Carlo campaign (``scripts/monte_carlo_filter.py``): with no margin 20-34% of the
+    adversarial and convergent episodes exceed K (by <= 1e-3); with the constant part alone one
+    episode in 60,000 did (an adversary against a steep row near tan's pole, under the current);
+    with both, none.
+    """
+    return 0.1 * dt, 0.4 * dt
 
 
 class SwitchingFilter:

@@ -18,7 +18,9 @@ domain. For each constraint ``c_j`` (gradient ``G``, Hessian ``H`` w.r.t. the po
 - **currents**: a known current enters exactly; an unknown one of speed ``<= delta_max`` (any
   direction, drifting) enters by its worst case, term by term (``delta_max ||grad_xy ...||``);
 - **sampled data**: the command is held for ``dt``; every row is tightened by ``sampled_data_margin``
-  (units of ``h'``), in the spirit of Breeden, Garg & Panagou (arXiv 2103.03677).
+  (units of ``h'``) plus ``sampled_data_scale`` times the row's norm in normalised command units
+  (steep, curved rows drift most within a period), in the spirit of Breeden, Garg & Panagou
+  (arXiv 2103.03677).
 """
 
 from __future__ import annotations
@@ -81,6 +83,10 @@ class MarineConstraintModel:
     :param current: ``None`` (still water), ``(V_c, beta_c)`` (known and constant) or ``"robust"``
     :param delta_max: bound of an unknown current's speed [m/s] (``current="robust"``)
     :param sampled_data_margin: tightening of every row for the held command [units of h'], >= 0
+    :param sampled_data_scale: a further tightening proportional to the row's norm in normalised
+        command units, ``scale * ||A_j diag(u_max, r_max)||`` (the command must clear each boundary
+        by that fraction of its range): rows near the poles of tan(psi -+ alpha) are steep and curved,
+        and their derivative drifts fastest within a held period; >= 0
     :param include_domain: add the domain ``|psi| < pi/2 - alpha`` as a row (our fifth constraint)
     :param task: gains of the paper's viable laws (the ``viable_law`` backup)
     """
@@ -88,7 +94,8 @@ class MarineConstraintModel:
     def __init__(self, vehicle: VehicleParams = VehicleParams(), sensor: SensorParams = SensorParams(), *,
                  u_max: float = 0.3, r_max: float = 0.6, gamma: float = 1.0, k_u: float = 2.0, k_r: float = 4.0,
                  lag_time_constant: float | None = None, current=None, delta_max: float = 0.0,
-                 sampled_data_margin: float = 0.0, include_domain: bool = True, task: TaskParams = TaskParams()):
+                 sampled_data_margin: float = 0.0, sampled_data_scale: float = 0.0, include_domain: bool = True,
+                 task: TaskParams = TaskParams()):
         for name, value in (("u_max", u_max), ("r_max", r_max), ("gamma", gamma), ("k_u", k_u), ("k_r", k_r)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r} is not allowed: {name} must be finite and > 0")
@@ -101,7 +108,10 @@ class MarineConstraintModel:
         self.vehicle, self.sensor, self.task = vehicle, sensor, task
         self.gamma, self.k_u, self.k_r = float(gamma), float(k_u), float(k_r)
         self.tau = float(lag_time_constant)
+        if not (np.isfinite(sampled_data_scale) and sampled_data_scale >= 0):
+            raise ValueError(f"sampled_data_scale={sampled_data_scale!r} is not allowed: it must be >= 0")
         self.sampled_data_margin = float(sampled_data_margin)
+        self.sampled_data_scale = float(sampled_data_scale)
         self.include_domain = bool(include_domain)
         self.known_current = None
         self.delta_max = 0.0
@@ -168,6 +178,8 @@ class MarineConstraintModel:
             A = tau * np.stack([g_u * self.k_u, g_r * self.k_r], axis=-1)
             drift = c_dot0 + cur_c + tau * (qHq + gq + cur_h)
         b = -self.gamma * h - drift - self.sampled_data_margin
+        if self.sampled_data_scale:
+            b = b - self.sampled_data_scale * np.hypot(A[..., 0] * self.command_high[0], A[..., 1] * self.command_high[1])
         return Rows(A, b, c, h)
 
     def backup_command(self, states: np.ndarray, rows: Rows) -> np.ndarray:

@@ -1,0 +1,220 @@
+"""Speed of the hot paths, measured side by side in one run (medians of repeats): env step, vector env,
+filter solve, and training with the filter in the loop.
+
+    python -m scripts.bench_speed --out results/speed            # about 5 minutes
+    python -m scripts.bench_speed --quick                        # a smaller budget
+
+Machines here are shared and noisy: read the ratios (measured in the same run), not the absolute times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+def env_step_times(steps: int, repeats: int) -> dict:
+    """Seconds per step of ViableMarine-v0 and Pendulum-v1, raw (unwrapped) and through gym.make."""
+    import gymnasium as gym
+
+    import viable_marine_env  # noqa: F401
+
+    out = {}
+    rng = np.random.default_rng(0)
+    for name in ("Pendulum-v1", "ViableMarine-v0"):
+        env = gym.make(name)
+        actions = rng.uniform(-1, 1, (steps, env.action_space.shape[0])).astype(np.float32)
+        for mode, target in (("raw", env.unwrapped), ("make", env)):
+            env.reset(seed=0)
+            target.step(actions[0])
+
+            def run(target=target, env=env):
+                for a in actions:
+                    _, _, terminated, truncated, _ = target.step(a)
+                    if terminated or truncated:
+                        env.reset()
+
+            out[f"{name} {mode}"] = _median_time(run, repeats) / steps
+    return out
+
+
+def env_step_pure_python(steps: int) -> float:
+    """The single env's step without numba (VIABLE_MARINE_JIT=0), in a fresh process."""
+    code = (f"import sys; sys.argv=['x']; from scripts.bench_speed import env_step_times; "
+            f"print(env_step_times({steps}, 3)['ViableMarine-v0 raw'])")
+    env = dict(os.environ, VIABLE_MARINE_JIT="0")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    return float(result.stdout.strip().splitlines()[-1])
+
+
+def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
+    """Env-steps per second of the native vector env (compiled loop and numpy) and of SyncVectorEnv."""
+    import gymnasium as gym
+
+    from viable_marine_env import ViableMarineVectorEnv
+    from viable_marine_env._ops import compiled_scalar_ops
+
+    out = {}
+    modes = [("native", True), ("native numpy", False)] if compiled_scalar_ops() else [("native numpy", False)]
+    for n in sizes:
+        steps = max(5, budget // n)
+        actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
+        for label, accelerate in modes:
+            env = ViableMarineVectorEnv(n, accelerate=accelerate)
+            env.reset(seed=0)
+            env.step(actions[0])
+            out[f"{label} N={n}"] = n * steps / _median_time(lambda env=env: [env.step(a) for a in actions], repeats)
+        if n in sync_sizes:
+            sync = gym.vector.SyncVectorEnv([lambda: gym.make("ViableMarine-v0") for _ in range(n)])
+            sync.reset(seed=0)
+            short = actions[: max(3, steps // 10)]
+            out[f"SyncVectorEnv N={n}"] = n * len(short) / _median_time(lambda: [sync.step(a) for a in short], repeats)
+    return out
+
+
+def filter_speed(problems: int, sizes, repeats: int) -> dict:
+    """One exact solve against qpsolvers' OSQP on the same problems; batched solves per second."""
+    import qpsolvers
+
+    from safety_filter import QPSafetyFilter
+    from safety_filter.model import MarineConstraintModel
+    from safety_filter.qp import solve_batch, solve_qpsolvers
+    from viable_marine_env.viability import sample_viable_states
+
+    rng = np.random.default_rng(0)
+    n = max(max(sizes), problems)
+    states = sample_viable_states(n, 0)
+    states[:, 3:] = rng.uniform([-0.3, -0.08, -0.6], [0.3, 0.08, 0.6], (n, 3))
+    model = MarineConstraintModel(current="robust", delta_max=0.05, sampled_data_margin=0.005)
+    rows = model.rows(states)
+    commands = rng.uniform([-0.3, -0.6], [0.3, 0.6], (n, 2))
+    weights = 1.0 / model.command_high ** 2
+    low, high = model.command_low, model.command_high
+    exact = solve_batch(rows.A, rows.b, commands, weights, low, high)
+    out = {"status mix (inactive, active, infeasible)": np.bincount(exact.status, minlength=3).tolist()}
+    k = problems
+    feasible = exact.status[:k] != 2
+
+    def one_by_one():
+        for i in range(k):
+            solve_batch(rows.A[i:i + 1], rows.b[i:i + 1], commands[i:i + 1], weights, low, high)
+
+    out["exact one solve [s]"] = _median_time(one_by_one, repeats) / k
+    P = 2.0 * np.diag(weights)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+
+        def osqp_default():
+            for i in range(k):
+                qpsolvers.solve_qp(P, -2.0 * weights * commands[i], rows.A[i], rows.b[i], lb=low, ub=high,
+                                   solver="osqp")
+
+        out["osqp (default tolerances) one solve [s]"] = _median_time(osqp_default, max(1, repeats // 2)) / k
+        w_osqp = solve_qpsolvers(rows.A[:k], rows.b[:k], commands[:k], weights, low, high, "osqp")
+        w_daqp = solve_qpsolvers(rows.A[:k], rows.b[:k], commands[:k], weights, low, high, "daqp")
+    ok = feasible & np.isfinite(w_osqp).all(axis=1)
+    out["max |exact - osqp default|"] = float(np.abs(exact.w[:k][ok] - w_osqp[ok]).max())
+    ok = feasible & np.isfinite(w_daqp).all(axis=1)
+    out["max |exact - daqp|"] = float(np.abs(exact.w[:k][ok] - w_daqp[ok]).max())
+    flt = QPSafetyFilter(model)
+    for size in sizes:
+        reps = max(3, 20000 // size)
+        for label, accelerate in (("compiled", None), ("numpy", False)):
+            t = _median_time(lambda: [solve_batch(rows.A[:size], rows.b[:size], commands[:size], weights, low, high,
+                                                  accelerate=accelerate) for _ in range(reps)], repeats)
+            out[f"solves/s {label} N={size}"] = size * reps / t
+        t = _median_time(lambda: [flt.filter(states[:size], commands[:size]) for _ in range(max(1, reps // 4))],
+                         repeats)
+        out[f"filter calls (rows + solve) per state/s N={size}"] = size * max(1, reps // 4) / t
+    return out
+
+
+def training_throughput(timesteps: int, repeats: int) -> dict:
+    """PPO steps per second with and without the QP filter in the loop, interleaved runs."""
+    import tempfile
+
+    from agents.train import train
+
+    out = {"none": [], "qp": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeats):
+            for flt in ("none", "qp"):
+                t = time.perf_counter()
+                train("ppo", flt, seed=r, timesteps=timesteps, out=Path(tmp) / f"{flt}{r}")
+                out[flt].append(timesteps / (time.perf_counter() - t))
+    return {"PPO steps/s without filter": float(np.median(out["none"])),
+            "PPO steps/s with QP filter": float(np.median(out["qp"]))}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", type=Path, default=Path("results/speed"))
+    args = parser.parse_args(argv)
+    q = args.quick
+    results = {}
+    results["env"] = env_step_times(2000 if q else 20000, 3 if q else 7)
+    results["env"]["ViableMarine-v0 raw, pure Python (VIABLE_MARINE_JIT=0)"] = env_step_pure_python(2000 if q else 10000)
+    results["vector"] = vector_throughput((1, 64, 1024, 4096), 50_000 if q else 400_000, 3 if q else 5,
+                                          sync_sizes=(1, 64, 1024))
+    results["filter"] = filter_speed(300 if q else 2000, (1, 64, 1024, 16384), 3 if q else 5)
+    results["training"] = training_throughput(20_000 if q else 100_000, 1 if q else 3)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "speed.json").write_text(json.dumps(results, indent=2))
+
+    e, v, f, t = results["env"], results["vector"], results["filter"], results["training"]
+    lines = ["| Measurement | Value | Ratio |", "|---|---|---|"]
+    lines.append(f"| Pendulum-v1 step, raw / gym.make | {e['Pendulum-v1 raw'] * 1e6:.1f} / {e['Pendulum-v1 make'] * 1e6:.1f} us | 1 |")
+    lines.append(f"| ViableMarine-v0 step, raw / gym.make | {e['ViableMarine-v0 raw'] * 1e6:.1f} / "
+                 f"{e['ViableMarine-v0 make'] * 1e6:.1f} us | {e['ViableMarine-v0 raw'] / e['Pendulum-v1 raw']:.2f}x / "
+                 f"{e['ViableMarine-v0 make'] / e['Pendulum-v1 make']:.2f}x Pendulum |")
+    pure = e["ViableMarine-v0 raw, pure Python (VIABLE_MARINE_JIT=0)"]
+    lines.append(f"| ViableMarine-v0 raw step without numba | {pure * 1e6:.1f} us | {pure / e['Pendulum-v1 raw']:.2f}x Pendulum |")
+    for n in (1, 64, 1024, 4096):
+        row = f"| native vector env, N = {n} | "
+        if f"native N={n}" in v:
+            row += f"{v[f'native N={n}']:,.0f} steps/s (numpy path {v[f'native numpy N={n}']:,.0f}) | "
+        else:
+            row += f"{v[f'native numpy N={n}']:,.0f} steps/s (numpy) | "
+        sync = v.get(f"SyncVectorEnv N={n}")
+        best = v.get(f"native N={n}", v[f"native numpy N={n}"])
+        row += f"{best / sync:.0f}x SyncVectorEnv ({sync:,.0f} steps/s) |" if sync else " |"
+        lines.append(row)
+    lines.append(f"| one exact solve / one OSQP solve (qpsolvers, default tolerances) | "
+                 f"{f['exact one solve [s]'] * 1e6:.1f} / {f['osqp (default tolerances) one solve [s]'] * 1e6:.0f} us | "
+                 f"{f['osqp (default tolerances) one solve [s]'] / f['exact one solve [s]']:.0f}x faster |")
+    lines.append(f"| accuracy: max deviation from DAQP / OSQP default from the exact solve | "
+                 f"{f['max |exact - daqp|']:.1e} / {f['max |exact - osqp default|']:.1e} | |")
+    for n in (1, 64, 1024, 16384):
+        lines.append(f"| batched exact solves, N = {n} | {f[f'solves/s compiled N={n}']:,.0f} /s (numpy path "
+                     f"{f[f'solves/s numpy N={n}']:,.0f} /s); whole filter {f[f'filter calls (rows + solve) per state/s N={n}']:,.0f} states/s | |")
+    lines.append(f"| PPO training, without / with the QP filter in the loop | {t['PPO steps/s without filter']:,.0f} / "
+                 f"{t['PPO steps/s with QP filter']:,.0f} steps/s | "
+                 f"{t['PPO steps/s with QP filter'] / t['PPO steps/s without filter'] * 100:.0f}% |")
+    command = "python -m scripts.bench_speed " + " ".join(argv if argv is not None else sys.argv[1:])
+    lines += ["", f"Command: `{command.strip()}`. Medians of repeats; the problem mix of the solver rows: "
+              f"{f['status mix (inactive, active, infeasible)']} (inactive, active, infeasible) from states in K "
+              "with random velocities and commands."]
+    (args.out / "table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
