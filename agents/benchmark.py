@@ -208,9 +208,15 @@ def _learning_curves(trains: list[TrainJob], out: Path) -> None:
     groups: dict[tuple, list] = {}
     for job in trains:
         path = Path(job.out) / "progress.csv"
-        if path.is_file():
-            groups.setdefault((job.algo, job.filter_kind, job.scenario), []).append(pd.read_csv(path))
-    if not groups:
+        frame = pd.read_csv(path) if path.is_file() else None
+        if frame is not None and len(frame) >= 2:  # a run too short to finish episodes has no curve
+            groups.setdefault((job.algo, job.filter_kind, job.scenario), []).append(frame.astype(float))
+    if not groups:  # keep the set of outputs fixed: say why there is no curve
+        fig, ax = plt.subplots(figsize=(6, 2))
+        ax.text(0.5, 0.5, "no training run logged a finished episode", ha="center", va="center")
+        ax.axis("off")
+        fig.savefig(out / "learning_curves.png", dpi=110)
+        plt.close(fig)
         return
     scenarios = sorted({k[2] for k in groups})
     fig, axes = plt.subplots(2, len(scenarios), figsize=(6 * len(scenarios), 7), squeeze=False)
