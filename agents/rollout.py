@@ -30,6 +30,7 @@ class EpisodeResults:
     interventions: np.ndarray  # steps where a safety filter changed the command (0 without a filter)
     backups: np.ndarray  # steps where the filter fell back to its backup law
     correction: np.ndarray  # mean norm of the filter's correction (physical units of the command)
+    first_violated: np.ndarray  # index j of the constraint the episode left K by (0-based), -1 if none
     initial_states: np.ndarray
     traces: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -61,6 +62,7 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
     results["time_to_goal"] = np.full(n, np.inf)
     violated = np.zeros(n, dtype=bool)
     success = np.zeros(n, dtype=bool)
+    first_violated = np.full(n, -1)
     traces: dict[str, list] = {k: [] for k in record}
     state = None
     episode_start = np.ones(n, dtype=bool)
@@ -87,6 +89,11 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
                 traces[key].append(np.asarray(action).copy())
             elif key == "command" and flt is not None:
                 traces[key].append(flt["u_applied"].copy())
+        newly = info["violation"] & active & (first_violated < 0)
+        if newly.any():
+            c = info["constraints"][newly]
+            # past the domain (c5 > 0) the tangents of c1, c2 blow up: name the domain first
+            first_violated[newly] = np.where(c[:, 4] > 0, 4, np.argmax(c, axis=1))
         if callback is not None:
             callback({"obs": obs, "info": info, "active": active, "policy": policy})
         done = (terminated | truncated) & active
@@ -106,5 +113,6 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
         violated=violated, worst_constraint=results["worst_constraint"], success=success,
         time_to_goal=results["time_to_goal"], episode_return=results["episode_return"], length=results["length"],
         saturated_steps=results["saturated_steps"], interventions=results["interventions"],
-        backups=results["backups"], correction=results["correction"] / length, initial_states=start_states,
+        backups=results["backups"], correction=results["correction"] / length, first_violated=first_violated,
+        initial_states=start_states,
         traces={k: np.array(v) for k, v in traces.items()})

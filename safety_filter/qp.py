@@ -149,6 +149,14 @@ def solve_batch(A, b, w_cmd, weights, low, high, tol: float = FEAS_TOL, accelera
     return QPSolution(w, status, active, mult)
 
 
+def _feasible(Az, bz, m, z0, z1, tol):  # pragma: no cover - compiled by numba with the loop below
+    """Whether the point (z0, z1) meets every normalised row."""
+    for q in range(m):
+        if Az[q, 0] * z0 + Az[q, 1] * z1 - bz[q] > tol:
+            return False
+    return True
+
+
 def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_out, mult_out):  # pragma: no cover
     """The enumeration of :func:`solve_batch`, one problem at a time with early exit (compiled by numba)."""
     n, J = b.shape
@@ -203,12 +211,7 @@ def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_
             if viol[j] <= tol or not np.isfinite(viol[j]):
                 continue
             c0, c1 = z0 - viol[j] * Az[j, 0], z1 - viol[j] * Az[j, 1]
-            ok = True
-            for k in range(m):
-                if Az[k, 0] * c0 + Az[k, 1] * c1 - bz[k] > tol:
-                    ok = False
-                    break
-            if ok:
+            if _feasible(Az, bz, m, c0, c1, tol):
                 w_out[i, 0], w_out[i, 1] = c0 / s0, c1 / s1
                 status_out[i] = 1
                 active_out[i, j] = True
@@ -234,12 +237,7 @@ def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_
                 l2 = (Az[j, 0] * d1 - Az[j, 1] * d0) * dinv
                 if l1 < -tol or l2 < -tol:
                     continue
-                ok = True
-                for q in range(m):
-                    if Az[q, 0] * v0 + Az[q, 1] * v1 - bz[q] > tol:
-                        ok = False
-                        break
-                if ok:
+                if _feasible(Az, bz, m, v0, v1, tol):
                     w_out[i, 0], w_out[i, 1] = v0 / s0, v1 / s1
                     status_out[i] = 1
                     active_out[i, j] = active_out[i, k] = True
@@ -264,6 +262,8 @@ def _compiled_kernel():
         else:
             import numba
 
+            global _feasible
+            _feasible = numba.njit(cache=True)(_feasible)  # the loop calls it compiled
             _KERNEL.append(numba.njit(cache=True)(_solve_loop))
     return _KERNEL[0]
 

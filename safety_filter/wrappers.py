@@ -23,14 +23,30 @@ from gymnasium.vector import VectorWrapper
 __all__ = ["SafetyFilterWrapper", "VectorSafetyFilterWrapper"]
 
 
-def _scale(env) -> np.ndarray:
-    cfg = env.unwrapped.config
-    if cfg.action_type != "velocity":
-        raise ValueError("SafetyFilterWrapper needs action_type='velocity' (the filter acts on commanded velocities)")
-    return np.array([cfg.u_max, cfg.r_max])
+class _Filtering:
+    """What both wrappers share: the filter, the penalty, and the action <-> command scale."""
+
+    def _setup(self, env, safety_filter, correction_penalty: float) -> None:
+        if not correction_penalty >= 0:
+            raise ValueError(f"correction_penalty={correction_penalty!r} is not allowed: it must be >= 0")
+        cfg = env.unwrapped.config
+        if cfg.action_type != "velocity":
+            raise ValueError("a safety filter wrapper needs action_type='velocity' (the filter acts on commanded "
+                             "velocities)")
+        self.safety_filter = safety_filter
+        self.correction_penalty = float(correction_penalty)
+        self._scale = np.array([cfg.u_max, cfg.r_max])
+
+    def _filter(self, state, actions, shape):
+        """The filtered actions (normalised, the env's float32) and the filter's diagnostics."""
+        commands = np.asarray(actions, dtype=np.float64).reshape(shape) * self._scale
+        safe, finfo = self.safety_filter.filter(state, commands)
+        applied = np.clip(safe / self._scale, -1.0, 1.0).astype(np.float32)
+        finfo["action_applied"] = applied
+        return applied, finfo
 
 
-class SafetyFilterWrapper(gym.Wrapper):
+class SafetyFilterWrapper(_Filtering, gym.Wrapper):
     """Filter every action of a ``ViableMarine-v0`` env.
 
     :param env: the env (``action_type="velocity"``)
@@ -41,25 +57,18 @@ class SafetyFilterWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, safety_filter, correction_penalty: float = 0.0):
         super().__init__(env)
-        if not correction_penalty >= 0:
-            raise ValueError(f"correction_penalty={correction_penalty!r} is not allowed: it must be >= 0")
-        self.safety_filter = safety_filter
-        self.correction_penalty = float(correction_penalty)
-        self._scale = _scale(env)
+        self._setup(env, safety_filter, correction_penalty)
 
     def step(self, action):
-        command = np.asarray(action, dtype=np.float64).reshape(2) * self._scale
-        safe, finfo = self.safety_filter.filter(self.env.unwrapped.state, command)
-        applied = np.clip(safe / self._scale, -1.0, 1.0).astype(np.float32)  # the env's action dtype
+        applied, finfo = self._filter(self.env.unwrapped.state, action, (2,))
         obs, reward, terminated, truncated, info = self.env.step(applied)
-        finfo["action_applied"] = applied
         info["safety_filter"] = finfo
         if self.correction_penalty:
             reward = reward - self.correction_penalty * float(finfo["correction"]) ** 2
         return obs, reward, terminated, truncated, info
 
 
-class VectorSafetyFilterWrapper(VectorWrapper):
+class VectorSafetyFilterWrapper(_Filtering, VectorWrapper):
     """Filter every action of the native vector env, batched (one filter call per step).
 
     :param env: a :class:`~viable_marine_env.ViableMarineVectorEnv` (``action_type="velocity"``)
@@ -69,21 +78,14 @@ class VectorSafetyFilterWrapper(VectorWrapper):
 
     def __init__(self, env, safety_filter, correction_penalty: float = 0.0):
         super().__init__(env)
-        if not correction_penalty >= 0:
-            raise ValueError(f"correction_penalty={correction_penalty!r} is not allowed: it must be >= 0")
-        self.safety_filter = safety_filter
-        self.correction_penalty = float(correction_penalty)
-        self._scale = _scale(env)
+        self._setup(env, safety_filter, correction_penalty)
 
     def step(self, actions):
         n = self.num_envs
-        commands = np.asarray(actions, dtype=np.float64).reshape(n, 2) * self._scale
         base = self.env.unwrapped
         restarting = base.autoreset_envs  # these sub-envs start an episode: their action is ignored
-        safe, finfo = self.safety_filter.filter(base.state, commands)
-        applied = np.clip(safe / self._scale, -1.0, 1.0).astype(np.float32)  # the env's action dtype
+        applied, finfo = self._filter(base.state, actions, (n, 2))
         obs, reward, terminated, truncated, info = self.env.step(applied)
-        finfo["action_applied"] = applied
         if self.correction_penalty:
             reward = reward - self.correction_penalty * np.where(restarting, 0.0, finfo["correction"]) ** 2
         if not restarting.all():  # as SyncVectorEnv of SafetyFilterWrapper envs: masked per sub-env

@@ -12,7 +12,6 @@ violated, the worst ``max_j c_j`` and the fraction ending in G; writes ``table.m
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -21,7 +20,9 @@ import numpy as np
 from agents.analytic import ConvergentController, SwitchingController
 from agents.rollout import run_episodes
 from viable_marine_env import ViableMarineVectorEnv
-from viable_marine_env.viability import CONSTRAINT_NAMES, sample_viable_states
+from viable_marine_env.viability import sample_viable_states
+
+from ._report import first_violated_counts, first_violated_text, write_report
 
 CONTROLLERS = {
     "convergent law (17)": (ConvergentController, {}),
@@ -34,24 +35,14 @@ def run(states: np.ndarray, horizon: float = 100.0) -> list[dict]:
     rows = []
     for name, (cls, options) in CONTROLLERS.items():
         env = ViableMarineVectorEnv(len(states), dt=0.01, action_type="thrust", horizon=horizon)
-        first: dict[int, int] = {}
-
-        def record(d, _first=first):
-            info = d["info"]
-            for i in np.flatnonzero(info["violation"] & d["active"]):
-                c = info["constraints"][i]
-                _first.setdefault(int(i), 4 if c[4] > 0 else int(np.argmax(c)))  # the domain first: past it
-                # the tangents of c1, c2 blow up
-
         t = time.perf_counter()
-        res = run_episodes(env, cls.from_env(env, **options), states, callback=record)
-        counts = np.bincount(list(first.values()), minlength=5)
+        res = run_episodes(env, cls.from_env(env, **options), states)
         rows.append({
             "controller": name, "runs": len(states), "violating_runs": int(res.violated.sum()),
             "worst_constraint": float(res.worst_constraint.max()),
             "median_worst_constraint": float(np.median(res.worst_constraint)),
             "reaching_G": float(res.success.mean()),
-            "first_violated": {CONSTRAINT_NAMES[j]: int(counts[j]) for j in range(5) if counts[j]},
+            "first_violated": first_violated_counts(res.first_violated),
             "seconds": time.perf_counter() - t,
         })
         print(rows[-1], flush=True)
@@ -69,21 +60,15 @@ def main(argv=None) -> None:
     start = time.perf_counter()
     rows = run(sample_viable_states(args.states, args.seed), args.horizon)
     wall = time.perf_counter() - start
-    lines = ["| Controller | Violating runs | Constraint first violated | Worst max_j c_j | Median worst c_j | "
-             "Ending in G |", "|---|---|---|---|---|---|"]
-    for r in rows:
-        first = ", ".join(f"{k.split('_')[0]}: {v}" for k, v in r["first_violated"].items()) or "-"
-        lines.append(f"| {r['controller']} | {r['violating_runs']} / {r['runs']} | {first} | "
-                     f"{r['worst_constraint']:+.3g} | {r['median_worst_constraint']:+.3f} | {r['reaching_G']:.3f} |")
-    command = "python -m scripts.monte_carlo_analytic " + " ".join(argv if argv is not None else
-                                                                   __import__("sys").argv[1:])
-    lines += ["", f"Command: `{command.strip()}` ({wall / 60:.1f} min on this machine). Starts: "
-              f"sample_viable_states({args.states}, {args.seed}) (uniform over K, at rest); dt = 0.01 s, thrust "
-              f"actions, {args.horizon:.0f} s; a run ends at its first violation (checked at every RK4 substep)."]
-    (args.out / "table.md").write_text("\n".join(lines) + "\n")
-    (args.out / "table.json").write_text(json.dumps({"rows": rows, "wall_seconds": wall}, indent=2))
-    print("\n".join(lines))
-
+    header = ["Controller", "Violating runs", "Constraint first violated", "Worst max_j c_j", "Median worst c_j",
+              "Ending in G"]
+    lines = [f"| {r['controller']} | {r['violating_runs']} / {r['runs']} | {first_violated_text(r['first_violated'])} | "
+             f"{r['worst_constraint']:+.3g} | {r['median_worst_constraint']:+.3f} | {r['reaching_G']:.3f} |"
+             for r in rows]
+    notes = (f"Starts: sample_viable_states({args.states}, {args.seed}) (uniform over K, at rest); dt = 0.01 s, "
+             f"thrust actions, {args.horizon:.0f} s; a run ends at its first violation (checked at every RK4 substep).")
+    print(write_report(args.out, "monte_carlo_analytic", header, lines, notes, {"rows": rows, "wall_seconds": wall},
+                       argv))
 
 if __name__ == "__main__":
     main()

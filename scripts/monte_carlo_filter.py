@@ -14,7 +14,6 @@ episodes, the worst ``max_j c_j``, the intervention and backup rates; writes ``t
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -27,7 +26,9 @@ from agents.rollout import run_episodes
 from safety_filter import QPSafetyFilter, SwitchingFilter, VectorSafetyFilterWrapper
 from viable_marine_env import ViableMarineVectorEnv
 from viable_marine_env.currents import GaussMarkovCurrent
-from viable_marine_env.viability import CONSTRAINT_NAMES, sample_viable_states
+from viable_marine_env.viability import sample_viable_states
+
+from ._report import first_violated_counts, first_violated_text, write_report
 
 POLICIES = ("random", "adversarial", "convergent")
 FILTERS = ("qp", "switching", "none")
@@ -56,33 +57,19 @@ def run_cell(policy: str, current: str, flt: str, episodes: int, seed: int = 7, 
             env = VectorSafetyFilterWrapper(base, SwitchingFilter.from_env(base))
         commands = {"random": RandomPolicy(seed + k), "adversarial": AdversarialPolicy(),
                     "convergent": ConvergentController.from_env(base)}[policy]
-        violating = {}
-
-        def first_violation(d, _v=violating):
-            info = d["info"]
-            newly = (info["violation"] & d["active"])
-            for i in np.flatnonzero(newly):
-                c = info["constraints"][i]
-                # past the domain (c5 > 0) the tangents of c1, c2 blow up: name the domain first
-                _v.setdefault(int(i), 4 if c[4] > 0 else int(np.argmax(c)))
-
-        parts.append((run_episodes(env, commands, chunk, seed=seed + k, callback=first_violation), violating))
-    violated = np.concatenate([p.violated for p, _ in parts])
-    worst = np.concatenate([p.worst_constraint for p, _ in parts])
-    steps = sum(p.length.sum() for p, _ in parts)
-    which = np.zeros(len(CONSTRAINT_NAMES), dtype=int)
-    for _, v in parts:
-        for j in v.values():
-            which[j] += 1
+        parts.append(run_episodes(env, commands, chunk, seed=seed + k))
+    violated = np.concatenate([p.violated for p in parts])
+    worst = np.concatenate([p.worst_constraint for p in parts])
+    steps = sum(p.length.sum() for p in parts)
     out.update(
         violating_episodes=int(violated.sum()),
         violation_rate=float(violated.mean()),
         worst_constraint=float(worst.max()),
         median_worst_constraint=float(np.median(worst)),
-        intervention_rate=float(sum(p.interventions.sum() for p, _ in parts) / steps),
-        backup_rate=float(sum(p.backups.sum() for p, _ in parts) / steps),
-        success_rate=float(np.concatenate([p.success for p, _ in parts]).mean()),
-        first_violated={CONSTRAINT_NAMES[j]: int(which[j]) for j in range(len(which)) if which[j]},
+        intervention_rate=float(sum(p.interventions.sum() for p in parts) / steps),
+        backup_rate=float(sum(p.backups.sum() for p in parts) / steps),
+        success_rate=float(np.concatenate([p.success for p in parts]).mean()),
+        first_violated=first_violated_counts(np.concatenate([p.first_violated for p in parts])),
     )
     return out
 
@@ -108,19 +95,15 @@ def main(argv=None) -> None:
                       f"  worst c_j {row['worst_constraint']:+.4g}  interventions {row['intervention_rate']:.3f}"
                       f"  backups {row['backup_rate']:.5f}  first violated {row['first_violated']}", flush=True)
     wall = time.perf_counter() - start
-    lines = ["| Filter | Current | Commands | Violating episodes | Worst max_j c_j | Intervention rate (steps) | "
-             "Backup rate (steps) | Constraint first violated |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        first = ", ".join(f"{k.split('_')[0]}: {v}" for k, v in r["first_violated"].items()) or "-"
-        lines.append(f"| {r['filter']} | {r['current']} | {r['policy']} | {r['violating_episodes']} / {r['episodes']} | "
-                     f"{r['worst_constraint']:+.4g} | {r['intervention_rate']:.3f} | {r['backup_rate']:.5f} | {first} |")
-    command = "python -m scripts.monte_carlo_filter " + " ".join(argv if argv is not None else
-                                                                 __import__("sys").argv[1:])
-    lines += ["", f"Command: `{command.strip()}` ({wall / 60:.1f} min on this machine)."]
-    (args.out / "table.md").write_text("\n".join(lines) + "\n")
-    (args.out / "table.json").write_text(json.dumps({"rows": rows, "wall_seconds": wall}, indent=2))
-    print("\n".join(lines))
-
+    header = ["Filter", "Current", "Commands", "Violating episodes", "Worst max_j c_j", "Intervention rate (steps)",
+              "Backup rate (steps)", "Constraint first violated"]
+    lines = [f"| {r['filter']} | {r['current']} | {r['policy']} | {r['violating_episodes']} / {r['episodes']} | "
+             f"{r['worst_constraint']:+.4g} | {r['intervention_rate']:.3f} | {r['backup_rate']:.5f} | "
+             f"{first_violated_text(r['first_violated'])} |" for r in rows]
+    notes = ("Starts: sample_viable_states(episodes, seed, margin=0.05), at rest; 30 s at dt = 0.05 s; violations "
+             "checked at every RK4 substep; 'drifting': an unknown current of speed 0.05 m/s, any direction, drifting.")
+    print(write_report(args.out, "monte_carlo_filter", header, lines, notes, {"rows": rows, "wall_seconds": wall},
+                       argv))
 
 if __name__ == "__main__":
     main()

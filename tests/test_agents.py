@@ -119,3 +119,13 @@ def test_rl_zoo3_trains_with_the_shipped_hyperparameters(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "agents/configs/ppo.yml" in result.stdout
     assert list((tmp_path / "ppo").glob("ViableMarine-v0_*/ViableMarine-v0.zip"))
+
+
+def test_benchmark_fans_out_over_ray_with_the_same_jobs(tmp_path):
+    ray = pytest.importorskip("ray")
+    try:
+        table = run_benchmark(tmp_path, quick=True, use_ray=True, timesteps={"ppo": 20_000}, episodes=4,
+                              scenarios=("nominal",))
+    finally:
+        ray.shutdown()
+    assert len(table) == 6 and (tmp_path / "table.md").is_file()
