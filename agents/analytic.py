@@ -89,10 +89,18 @@ class AnalyticController:
     # -- the policy ----------------------------------------------------------------------------------------------
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's signature: ``(action, state)``; ``observation`` is (18,) or (N, 18)."""
+        """SB3's signature: ``(action, state)``; ``observation`` is (18,) or (N, 18).
+
+        A controller with memory (the switching law's final switch) keeps it in ``state``, as SB3's
+        recurrent policies do: pass back the state it returned, and ``episode_start=True`` where an
+        episode begins (SB3's ``evaluate_policy`` does both). With ``state=None`` and no
+        ``episode_start`` the controller keeps its memory from its previous call.
+        """
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         obs = np.atleast_2d(obs)
+        if state is not None:
+            self.set_memory(np.atleast_1d(np.asarray(state, dtype=bool)))
         if episode_start is not None:
             self.reset(np.atleast_1d(np.asarray(episode_start, dtype=bool)))
         o = decode_observation(obs)
@@ -105,8 +113,19 @@ class AnalyticController:
             action = np.stack([law.u / self.u_max, law.r / self.r_max], axis=-1)
         else:
             action = self._thrust(eta, p_dot, nu)
+        self.last["saturated"] = np.any(np.abs(action) > 1.0, axis=-1)  # clipped to the action space below
         action = np.clip(action, -1.0, 1.0).astype(np.float32)
+        memory = self.memory()
+        if memory is not None:
+            state = memory[0] if single else memory
         return (action[0] if single else action), state
+
+    def memory(self) -> np.ndarray | None:
+        """The controller's memory per env (None for a memoryless law)."""
+        return None
+
+    def set_memory(self, memory: np.ndarray) -> None:
+        """Restore the memory returned as ``state`` by :meth:`predict`."""
 
     def _thrust(self, eta, p_dot, nu):
         """(18)-(19): the velocity loop with the exact time derivative of the virtual controls."""
@@ -120,8 +139,11 @@ class AnalyticController:
         a_body = np.stack([alpha - r * v, v_dot + r * u], axis=-1)
         c, s = np.cos(psi), np.sin(psi)
         p_ddot = np.stack([c * a_body[..., 0] - s * a_body[..., 1], s * a_body[..., 0] + c * a_body[..., 1]], axis=-1)
-        if self.feedforward == "printed":  # (19) as printed: phi_dot's dependence on the velocities dropped
-            p_ddot = np.zeros_like(p_ddot)
+        if self.feedforward == "printed":
+            # (19) as printed, grad_eta gamma . eta_dot: the velocities held, only psi turns them over ground
+            a_body = np.stack([-r * v, r * u], axis=-1)
+            p_ddot = np.stack([c * a_body[..., 0] - s * a_body[..., 1], s * a_body[..., 0] + c * a_body[..., 1]],
+                              axis=-1)
         law = self.virtual_controls(eta, p_dot, nu, p_ddot=p_ddot)
         alpha, beta = velocity_loop(u, r, law.u, law.r, law.u_dot, law.r_dot, self.task)
         state = np.concatenate([eta, nu], axis=-1)
@@ -167,6 +189,12 @@ class SwitchingController(AnalyticController):
             self._final = None
         elif len(episode_start) == len(self._final):
             self._final = self._final & ~episode_start
+
+    def memory(self) -> np.ndarray | None:
+        return None if self._final is None else self._final.copy()
+
+    def set_memory(self, memory: np.ndarray) -> None:
+        self._final = memory.copy()
 
     def virtual_controls(self, eta, p_dot, nu, p_ddot=None, episode_start=None, dry_run=False) -> Law:
         n = eta.shape[0]

@@ -132,6 +132,14 @@ def _algorithm_kwargs(algo: str, hyper: dict, n_actions: int) -> tuple[str, dict
     return policy, hyper
 
 
+def _filter_entry(info: dict, key: str):
+    """A safety filter's entry of a step's info: top level (``SB3VecEnv``) or in ``info["safety_filter"]``
+    (``SafetyFilterWrapper`` under SB3's Dummy/SubprocVecEnv); None without a filter."""
+    if key in info:
+        return info[key]
+    return info.get("safety_filter", {}).get(key)
+
+
 def _safety_logger(out: Path, every: int = 5000):
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -151,8 +159,9 @@ def _safety_logger(out: Path, every: int = 5000):
 
         def _on_step(self) -> bool:
             for info in self.locals.get("infos", []):
-                if "intervened" in info:
-                    self.interventions += bool(info["intervened"])
+                intervened = _filter_entry(info, "intervened")
+                if intervened is not None:
+                    self.interventions += bool(intervened)
                 self.steps += 1
                 if "episode" in info:
                     self.episodes.append({k: info.get(k, np.nan) for k in INFO_KEYWORDS} | {"r": info["episode"]["r"]})
@@ -191,7 +200,7 @@ def _applied_action_buffer():
         """Stores the filtered (applied) action of ``info["action_applied"]`` instead of the policy's."""
 
         def add(self, obs, next_obs, action, reward, done, infos):
-            applied = [info.get("action_applied") for info in infos]
+            applied = [_filter_entry(info, "action_applied") for info in infos]
             if all(a is not None for a in applied):
                 action = np.asarray(applied, dtype=action.dtype).reshape(action.shape)
             super().add(obs, next_obs, action, reward, done, infos)

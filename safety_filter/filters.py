@@ -35,6 +35,7 @@ import numpy as np
 
 from viable_marine_env.control import switching_law, viable_command
 from viable_marine_env.params import SensorParams, TaskParams
+from viable_marine_env.viability import viability_constraints
 
 from .model import ConstraintModel, MarineConstraintModel
 from .qp import ACTIVE, INACTIVE, INFEASIBLE, least_violation, solve_batch, solve_qpsolvers
@@ -91,6 +92,8 @@ class QPSafetyFilter:
                                  f"{sorted(qpsolvers.available_solvers)}")
         if backup not in ("relaxed", "viable_law"):
             raise ValueError(f"backup={backup!r} is not known: choose 'relaxed' or 'viable_law'")
+        if backup == "viable_law" and not hasattr(model, "backup_command"):
+            raise ValueError("backup='viable_law' needs a model with backup_command(states, rows)")
         self.model = model
         self.solver = solver
         self.backup = backup
@@ -183,6 +186,7 @@ class QPSafetyFilter:
         delta = np.where(invalid[:, None], 0.0, w - np.where(invalid[:, None], 0.0, w_nom))
         correction = np.sqrt(np.einsum("nk,k,nk->n", delta, self.weights, delta))
         margins = rows.b - np.einsum("njk,nk->nj", rows.A, w)
+        row_norm = np.linalg.norm(rows.A, axis=2)
         return {
             "u_nom": w_nom.copy(),
             "u_applied": w.copy(),
@@ -190,7 +194,7 @@ class QPSafetyFilter:
             "status": STATUS_NAMES[status],
             "backup": status == _BACKUP,
             "invalid_command": invalid,
-            "active_rows": margins <= 1e-8,
+            "active_rows": margins <= 1e-8 * (1.0 + row_norm),
             "constraints": rows.values,
             "barrier": rows.barrier,
             "margins": margins,
@@ -263,8 +267,6 @@ class SwitchingFilter:
         w = np.clip(np.stack([u, r], axis=-1), self.command_low, self.command_high)
         status = np.where(invalid, _BACKUP, np.where(sigma_star < 1.0, ACTIVE, INACTIVE))
         ids = np.asarray(self.constraint_ids) - 1
-        from viable_marine_env.viability import viability_constraints
-
         c = viability_constraints(eta, self.sensor)[:, ids]
         delta = np.where(invalid[:, None], 0.0, w - w_ref)
         correction = np.sqrt(np.einsum("nk,k,nk->n", delta, self.weights, delta))

@@ -16,7 +16,11 @@ domain. For each constraint ``c_j`` (gradient ``G``, Hessian ``H`` w.r.t. the po
   ``h_j' <= -gamma h_j``, still affine in the command. ``h_j <= 0`` keeps ``c_j' <= -c_j / tau``,
   hence ``c_j(t) <= c_j(0) e^(-t/tau) <= 0``: K is kept although the velocities lag;
 - **currents**: a known current enters exactly; an unknown one of speed ``<= delta_max`` (any
-  direction, drifting) enters by its worst case, term by term (``delta_max ||grad_xy ...||``);
+  direction, drifting) enters by its worst case, term by term (``delta_max ||grad_xy ...||``). Its
+  barrier ``h = c + tau (c' + delta_max ||grad_xy c||)`` exceeds ``c`` even at rest, so a state of K
+  close to a steep boundary can start with ``h > 0`` (the worst current could carry it out before the
+  velocities answer): the guarantee is for starts with ``h <= 0``; the rows then drive ``h`` down
+  (``info["barrier"]`` shows it);
 - **sampled data**: the command is held for ``dt``; every row is tightened by ``sampled_data_margin``
   (units of ``h'``) plus ``sampled_data_scale`` times the row's norm in normalised command units
   (steep, curved rows drift most within a period), in the spirit of Breeden, Garg & Panagou
@@ -63,9 +67,8 @@ class ConstraintModel(Protocol):
         """The rows ``A w <= b`` for a batch of states ``(N, n)``."""
         ...
 
-    def backup_command(self, states: np.ndarray, rows: Rows) -> np.ndarray:
-        """A documented command for states where the rows cannot all be met ``(N, m)`` (optional)."""
-        ...
+    # optional: ``backup_command(states, rows) -> (N, m)``, a documented command where the rows cannot
+    # all be met (needed by ``QPSafetyFilter(backup="viable_law")``)
 
 
 class MarineConstraintModel:
@@ -92,7 +95,8 @@ class MarineConstraintModel:
     """
 
     def __init__(self, vehicle: VehicleParams = VehicleParams(), sensor: SensorParams = SensorParams(), *,
-                 u_max: float = 0.3, r_max: float = 0.6, gamma: float = 1.0, k_u: float = 2.0, k_r: float = 4.0,
+                 u_max: float = 0.3, r_max: float = 0.6, gamma: float = 1.0, k_u: float = TaskParams.k_u,
+                 k_r: float = TaskParams.k_r,
                  lag_time_constant: float | None = None, current=None, delta_max: float = 0.0,
                  sampled_data_margin: float = 0.0, sampled_data_scale: float = 0.0, include_domain: bool = True,
                  task: TaskParams = TaskParams()):

@@ -87,7 +87,7 @@ def solve_batch(A, b, w_cmd, weights, low, high, tol: float = FEAS_TOL, accelera
     bz = np.where(zero, np.where(b >= -tol, np.inf, -np.inf), b * inv)  # 0 w <= b: always or never
     z0 = w_cmd * scale
 
-    z = np.empty((n, 2))
+    z = np.full((n, 2), np.nan)  # problems no stage solves stay NaN (infeasible)
     status = np.full(n, INFEASIBLE, dtype=np.int8)
     active = np.zeros((n, m), dtype=bool)
     mult = np.zeros((n, m))
@@ -290,13 +290,14 @@ def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
     n, J = b.shape
     norm = np.linalg.norm(A, axis=2)
     keep = norm > _ZERO_ROW
-    # planes in (w0, w1, t): rows (A_j, -||A_j||) . x <= b_j ; box faces (+-e_i, 0) . x <= bound
-    rows = np.concatenate([A, -norm[..., None]], axis=2)
+    inv = np.where(keep, 1.0 / np.where(keep, norm, 1.0), 0.0)
+    # unit rows: planes in (w0, w1, t), (A_j / ||A_j||, -1) . x <= b_j / ||A_j||; box faces (+-e_i, 0) . x <= bound
+    rows = np.concatenate([A * inv[..., None], -np.ones((n, J, 1))], axis=2)
     low = np.broadcast_to(np.asarray(low, dtype=float), (n, 2))
     high = np.broadcast_to(np.asarray(high, dtype=float), (n, 2))
     box = np.broadcast_to(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]), (n, 4, 3))
     P = np.concatenate([rows, box], axis=1)
-    q = np.concatenate([np.where(keep, b, np.inf), high[:, :1], -low[:, :1], high[:, 1:], -low[:, 1:]], axis=1)
+    q = np.concatenate([np.where(keep, b * inv, np.inf), high[:, :1], -low[:, :1], high[:, 1:], -low[:, 1:]], axis=1)
     triples = np.array(list(combinations(range(J + 4), 3)))
     M = P[:, triples]  # (n, T, 3, 3)
     rhs = q[:, triples]  # (n, T, 3)
@@ -335,11 +336,18 @@ def solve_qpsolvers(A, b, w_cmd, weights, low, high, solver: str = "osqp", **sol
     low = np.broadcast_to(np.asarray(low, dtype=float), (n, 2))
     high = np.broadcast_to(np.asarray(high, dtype=float), (n, 2))
     out = np.full((n, 2), np.nan)
+    solver_options = {"verbose": False, **solver_options}
+    sparse = solver in ("osqp", "scs", "highs")  # these take sparse matrices (no conversion notice)
+    if sparse:
+        from scipy.sparse import csc_matrix
     for i in range(n):
         P = 2.0 * np.diag(weights[i])
         qv = -2.0 * weights[i] * w_cmd[i]
+        G = A[i]
+        if sparse:
+            P, G = csc_matrix(P), csc_matrix(G)
         try:
-            sol = qpsolvers.solve_qp(P, qv, A[i], b[i], lb=low[i], ub=high[i], solver=solver, **solver_options)
+            sol = qpsolvers.solve_qp(P, qv, G, b[i], lb=low[i], ub=high[i], solver=solver, **solver_options)
         except Exception:  # a backend's failure is reported as NaN, never raised into an episode
             sol = None
         if sol is not None and np.all(np.isfinite(sol)):

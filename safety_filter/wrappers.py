@@ -4,9 +4,9 @@ The wrapper overrides ``step`` (an ``ActionWrapper`` does not see the state the 
 reads the true state, turns the normalised action into the commanded ``(u_r, r)``, filters it,
 steps the env with the safe action, and adds the filter's diagnostics as ``info["safety_filter"]``.
 
-**Which action the learner sees.** The env's ``step`` receives the policy's own (nominal) action:
-from the learner's side the filter is part of the environment, and its transitions are
-``(obs, nominal action, reward, next obs)``. The applied action is in
+**Which action the learner sees.** The wrapper's ``step`` receives the policy's own (nominal) action
+and passes the filtered one to the env inside: from the learner's side the filter is part of the
+environment, and its transitions are ``(obs, nominal action, reward, next obs)``. The applied action is in
 ``info["safety_filter"]["action_applied"]`` (normalised); ``agents.train --learn-from applied`` puts it
 in an off-policy replay buffer instead. ``correction_penalty`` subtracts
 ``penalty * correction^2`` (normalised units) from the reward, to teach the policy to need the filter less.

@@ -32,9 +32,13 @@ def test_a_few_hundred_steps_save_load_and_evaluate(tmp_path, algo, filter_kind)
 
 @pytest.mark.parametrize("vec_env", ["dummy", "subproc"])
 def test_sb3_vector_envs_and_the_current_scenario(tmp_path, vec_env):
-    path = train("ppo", "qp", seed=0, timesteps=128, n_envs=2, scenario="current", vec_env=vec_env,
-                 hyperparams={"n_steps": 32, "batch_size": 32, "n_epochs": 1}, out=tmp_path / vec_env)
+    """Episodes end (a 1 s horizon) so that the monitors' info keywords and the safety logger are exercised."""
+    path = train("ppo", "qp", seed=0, timesteps=256, n_envs=2, scenario="current", vec_env=vec_env,
+                 hyperparams={"n_steps": 64, "batch_size": 64, "n_epochs": 1}, out=tmp_path / vec_env,
+                 env_kwargs={"horizon": 1.0})
     assert path.is_file()
+    rows = (tmp_path / vec_env / "progress.csv").read_text().splitlines()
+    assert len(rows) >= 2 and float(rows[1].split(",")[-1]) > 0  # the filter's intervention rate was logged
 
 
 def test_learning_from_the_applied_action_fills_the_replay_buffer_with_it(tmp_path):

@@ -108,7 +108,8 @@ def test_velocity_loop_tracking_error_decays_exponentially():
                 assert ratio.max() > 1.5
             floors[feedforward, dt] = np.abs(e_r[t > 3]).max()
     assert floors["exact", 0.002] < floors["exact", 0.01] / 4  # a discretisation error: O(dt)
-    assert floors["printed", 0.002] > 0.5 * floors["printed", 0.01] > 0.004  # a modelling error
+    assert floors["printed", 0.002] > 0.8 * floors["printed", 0.01]  # a modelling error: it stays ...
+    assert floors["printed", 0.002] > 10 * floors["exact", 0.002]  # ... well above the exact loop's
 
 
 @pytest.mark.parametrize("cls", [ConvergentController, SwitchingController])
@@ -149,3 +150,17 @@ def test_monte_carlo_switching_law_against_the_convergent_law_small_budget():
     assert conv.violated.mean() > 0.6
     assert 0.1 < switch.violated.mean() < conv.violated.mean() - 0.2
     assert switch.success.mean() > conv.success.mean() + 0.2
+
+
+def test_the_final_switch_is_memory_carried_in_the_state():
+    """SB3's convention: the controller returns its memory (the permanent final switch) as ``state``."""
+    env = gym.make("ViableMarine-v0")
+    ctrl = SwitchingController.from_env(env)
+    obs, _ = env.reset(options={"state": [-0.55, 0.0, 0.0, 0.0, 0.0, 0.0]})  # inside the final ball
+    _, state = ctrl.predict(obs, episode_start=np.array([True]))
+    assert state is not None and bool(np.asarray(state)) and ctrl.last["active"][0] == 1
+    obs, _ = env.reset(options={"state": [-1.3, 0.2, 0.0, 0.0, 0.0, 0.0]})  # a new episode, far from C
+    _, state = ctrl.predict(obs, state=None, episode_start=np.array([True]))
+    assert not bool(np.asarray(state)) and ctrl.last["active"][0] != 1
+    _, state = ctrl.predict(obs, state=np.array([True]))  # the memory passed back is used
+    assert ctrl.last["active"][0] == 1

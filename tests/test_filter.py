@@ -248,3 +248,11 @@ def test_reference_rows_no_filter_and_the_papers_switching_filter_leave_k():
     switching = _campaign("adversarial", None, "switching")
     assert none.violated.mean() > 0.9
     assert switching.violated.mean() > 0.3
+
+
+def test_switching_filter_viable_range_laws_use_17a_not_the_command():
+    """At c3 (too close to the wall) the viable law of j = 3 surges by (17a), away from the wall, whatever
+    the command says."""
+    flt = SwitchingFilter()
+    w, info = flt.filter(np.array([-0.305, 0.0, 0.0, 0.0, 0.0, 0.0]), np.array([0.3, 0.5]))
+    assert info["status"] == "active" and w[0] < 0

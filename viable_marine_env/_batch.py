@@ -16,14 +16,15 @@ from .task import OBSERVATION_HIGH
 
 
 def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callable:
-    """Build ``batch(S, a0, a1, cx, cy, obs, cons, out) -> None`` from compiled scalar kernels.
+    """Build ``batch(S, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out) -> None`` from compiled kernels.
 
-    ``S`` (6, N) is updated in place; ``obs`` (N, 18) float32, ``cons`` (N, 5) and ``out`` (N, 6):
+    ``S`` (6, N) is stepped in place under the current ``(cx, cy)`` and observed under ``(cx_obs,
+    cy_obs)`` (the next period's); ``obs`` (N, 18) float32, ``cons`` (N, 5) and ``out`` (N, 6):
     ``f_p, f_st, saturated, worst_c, goal_distance, in_goal`` are filled.
     """
     high = OBSERVATION_HIGH.copy()
 
-    def batch(S, a0, a1, cx, cy, obs, cons, out):
+    def batch(S, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out):
         n = S.shape[1]
         n_obs = high.shape[0]
         for i in range(n):
@@ -31,7 +32,8 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
                                                     a0[i], a1[i], cx[i], cy[i])
             for k in range(6):
                 S[k, i] = s[k]
-            entries, c, max_c, goal_distance, in_goal = evaluate(s[0], s[1], s[2], s[3], s[4], s[5], cx[i], cy[i])
+            entries, c, max_c, goal_distance, in_goal = evaluate(s[0], s[1], s[2], s[3], s[4], s[5], cx_obs[i],
+                                                                 cy_obs[i])
             for k in range(n_obs):
                 value = entries[k]
                 obs[i, k] = min(max(value, -high[k]), high[k])

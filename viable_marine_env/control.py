@@ -188,12 +188,14 @@ class Law(NamedTuple):
     sigma_star: np.ndarray
 
 
-def _viable_law(j, eta, p_dot, psi_dot, conv, task):
+def _viable_law(j, eta, p_dot, psi_dot, task):
     """The viable law of constraint j (1-based): j = 1, 2 (and the domain, 5) turn to the target and
-    surge toward C, (25); j = 3, 4 hold the heading and surge by (17a) (Section 5.3)."""
-    u_c, r_c, u_dot_c, r_dot_c = conv
+    surge toward C, (25); j = 3, 4 hold the heading and surge by (17a) (Section 5.3).
+    Returns ``(u, r, u_dot, r_dot)``."""
     u_circ, u_dot_circ = viable_surge_law(eta, p_dot, task)
     r_t, r_dot_t = viable_heading_law(eta, p_dot, psi_dot, task)
+    # (17a): its derivative needs no acceleration, so any p_ddot will do
+    u_c, _, u_dot_c, _ = convergent_law(eta, p_dot, task, np.zeros_like(p_dot), psi_dot)
     heading = (j == 1) | (j == 2) | (j == 5)
     zero = np.zeros_like(u_circ)
     u = np.where(heading, u_circ, u_c)
@@ -204,10 +206,7 @@ def _viable_law(j, eta, p_dot, psi_dot, conv, task):
 def viable_command(j, eta, task: TaskParams = TaskParams()):
     """The paper's viable law of constraint ``j`` (1-based, array), as a command ``(u, r)`` (Section 5.3)."""
     eta = np.asarray(eta, dtype=float)
-    zero2 = np.zeros(eta.shape[:-1] + (2,))
-    u_c, r_c = convergent_law(eta, zero2, task)
-    zero = np.zeros_like(u_c)
-    u, r, _, _ = _viable_law(np.asarray(j), eta, zero2, zero, (u_c, r_c, zero, zero), task)
+    u, r, _, _ = _viable_law(np.asarray(j), eta, np.zeros(eta.shape[:-1] + (2,)), np.zeros(eta.shape[:-1]), task)
     return u, r
 
 
@@ -238,7 +237,7 @@ def switching_law(eta, p_dot, nominal, task: TaskParams = TaskParams(), sensor: 
     sigma_star_dot = np.take_along_axis(sigma_dot, k[..., None], -1)[..., 0]
     j_star = ids[k]
     nominal = tuple(np.broadcast_to(np.asarray(v, dtype=float), sigma_star.shape) for v in nominal)
-    u_v, r_v, u_dot_v, r_dot_v = _viable_law(j_star, eta, p_dot, psi_dot, nominal, task)
+    u_v, r_v, u_dot_v, r_dot_v = _viable_law(j_star, eta, p_dot, psi_dot, task)
     u_n, r_n, u_dot_n, r_dot_n = nominal
     u = sigma_star * u_n + (1.0 - sigma_star) * u_v
     r = sigma_star * r_n + (1.0 - sigma_star) * r_v
@@ -247,7 +246,7 @@ def switching_law(eta, p_dot, nominal, task: TaskParams = TaskParams(), sensor: 
     active = np.where(sigma_star < 1.0, j_star, 0)
     if final is not None and np.any(final):
         final = np.asarray(final, dtype=bool)
-        u1, r1, u_dot1, r_dot1 = _viable_law(np.ones_like(j_star), eta, p_dot, psi_dot, nominal, task)
+        u1, r1, u_dot1, r_dot1 = _viable_law(np.ones_like(j_star), eta, p_dot, psi_dot, task)
         u, r = np.where(final, u1, u), np.where(final, r1, r)
         u_dot, r_dot = np.where(final, u_dot1, u_dot), np.where(final, r_dot1, r_dot)
         active = np.where(final, 1, active)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections import deque
 from typing import Any
 
@@ -35,7 +36,7 @@ class EnvConfig:
     def __init__(self, scenario: str | None = None, current=None, dt: float = 0.05, substeps: int = 5,
                  action_type: str = "velocity", vehicle: VehicleParams = VehicleParams(),
                  sensor: SensorParams = SensorParams(), task: TaskParams = TaskParams(), u_max: float = 0.3,
-                 r_max: float = 0.6, autopilot_gains: tuple[float, float] = (2.0, 4.0), delta_max: float = 0.05,
+                 r_max: float = 0.6, autopilot_gains: tuple[float, float] | None = None, delta_max: float = 0.05,
                  horizon: float | None = None, terminate_on_violation: bool = True,
                  terminate_on_success: bool = False, initial_margin: float = 0.05,
                  initial_y_max: float | None = None, check_substeps: bool = True,
@@ -43,12 +44,14 @@ class EnvConfig:
                  time_penalty: float = 0.2, effort_weight: float = 0.1, violation_penalty: float = 10.0,
                  heading_weight: float = 0.1):
         def positive(name, value):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not (isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+                    and value > 0):
                 raise ValueError(f"{name}={value!r} is not allowed: {name} must be a finite number > 0")
             return float(value)
 
         def non_negative(name, value):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            if not (isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+                    and value >= 0):
                 raise ValueError(f"{name}={value!r} is not allowed: {name} must be a finite number >= 0")
             return float(value)
 
@@ -69,6 +72,8 @@ class EnvConfig:
         self.substeps = int(substeps)
         self.action_type = action_type
         self.u_max, self.r_max = positive("u_max", u_max), positive("r_max", r_max)
+        if autopilot_gains is None:  # the gains of the paper's velocity loop (19), SPEC §8
+            autopilot_gains = (task.k_u, task.k_r)
         self.k_u, self.k_r = (positive("autopilot_gains[0] (k_u)", autopilot_gains[0]),
                               positive("autopilot_gains[1] (k_r)", autopilot_gains[1]))
         self.delta_max = non_negative("delta_max", delta_max)
@@ -238,7 +243,8 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
     ``saturated`` (a thruster hit ``f_max``), ``thrust`` (F_p, F_st), ``action_clipped``,
     ``current_speed``, ``current_direction``, ``time``. The last step of an episode adds
     ``episode_cost``, ``episode_violations``, ``episode_max_constraint``, ``episode_success`` (in G at
-    the end), ``time_to_goal`` (first entry into G, inf if never) and ``episode_saturated_steps``.
+    the end; also as SB3's ``is_success``), ``time_to_goal`` (first entry into G, inf if never) and
+    ``episode_saturated_steps``.
 
     ## Arguments
 
@@ -253,8 +259,8 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
       :class:`~viable_marine_env.currents.CurrentModel`. A scenario's current unless given.
     - ``dt`` (control period, 0.05 s) and ``substeps`` (RK4 steps per period, 5).
     - ``vehicle``, ``sensor``, ``task``: :class:`VehicleParams`, :class:`SensorParams`, :class:`TaskParams`.
-    - ``u_max``, ``r_max``, ``autopilot_gains=(k_u, k_r)``, ``delta_max`` (0.05 m/s, the current bound
-      a safety filter is told).
+    - ``u_max``, ``r_max``, ``autopilot_gains=(k_u, k_r)`` (default: those of ``task``, 2 and 4 1/s),
+      ``delta_max`` (0.05 m/s, the current bound a safety filter is told).
     - ``horizon``, ``terminate_on_violation``, ``terminate_on_success``, ``initial_margin``,
       ``initial_y_max``, ``check_substeps`` (violation checked at every integration step, default True),
       ``action_out_of_range``, and the reward weights above.
@@ -348,10 +354,10 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
             raise FloatingPointError(f"the integration diverged from state {self._s} with action {action!r}")
         self._s = s
         self._steps += 1
-        obs, cons, max_c, goal_distance, in_goal = self._evaluate(*s, self._cx, self._cy)
         info_current = (self._current_speed, self._current_direction)
-        if cfg.current.time_varying:
+        if cfg.current.time_varying:  # the observation's velocity over ground sees the current from now on
             self._advance_current()
+        obs, cons, max_c, goal_distance, in_goal = self._evaluate(*s, self._cx, self._cy)
 
         violation = worst_c > VIOLATION_TOLERANCE
         cost = 1.0 if violation else 0.0
@@ -374,7 +380,8 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         if terminated or truncated:
             info.update(episode_cost=self._episode_cost, episode_violations=self._episode_violations,
                         episode_max_constraint=self._episode_max_c, episode_success=bool(in_goal),
-                        time_to_goal=self._time_to_goal, episode_saturated_steps=self._episode_saturated)
+                        is_success=bool(in_goal), time_to_goal=self._time_to_goal,
+                        episode_saturated_steps=self._episode_saturated)
         if self.render_mode is not None:
             self._trail.append(s[:3])
             if self.render_mode == "human":

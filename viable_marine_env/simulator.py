@@ -4,7 +4,8 @@ The command is held over the control period ``dt``, which is split into ``subste
 With ``action_type="velocity"`` the velocity autopilot (:mod:`autopilot`) runs as an inner loop at
 the integration rate ``dt / substeps`` (thrust held within a substep), as a real autopilot runs
 faster than the policy above it. With ``action_type="thrust"`` the two thruster forces are held
-over the whole period (the user's controller is the inner loop).
+over the whole period (the user's controller is the inner loop); a force at ``f_max`` (an action of
+magnitude 1, after the env's clipping) is reported as saturated.
 
 The same kernel runs on floats (single env) and on numpy arrays of N vehicles (vector env).
 """
@@ -82,6 +83,7 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
                     worst_c = maximum(worst_c, worst(x, y, psi))
             if not check_substeps:
                 worst_c = worst(x, y, psi)
-            return (x, y, psi, u, v, r), f_p, f_st, False, worst_c
+            at_limit = (abs(a0) >= 1.0) | (abs(a1) >= 1.0)  # a thruster held at f_max
+            return (x, y, psi, u, v, r), f_p, f_st, at_limit, worst_c
 
     return ops.jit(step)

@@ -31,8 +31,8 @@ from .task import OBSERVATION_HIGH
 __all__ = ["ViableMarineVectorEnv", "EPISODE_KEYS"]
 
 _STEP_KEYS = ("saturated", "thrust", "action_clipped", "current_speed", "current_direction")
-EPISODE_KEYS = ("episode_cost", "episode_violations", "episode_max_constraint", "episode_success",
-                 "time_to_goal", "episode_saturated_steps")
+EPISODE_KEYS = ("episode_cost", "episode_violations", "episode_max_constraint", "episode_success", "is_success",
+                "time_to_goal", "episode_saturated_steps")
 
 
 def _zero_where_not(value: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -211,14 +211,15 @@ class ViableMarineVectorEnv(VectorEnv):
             raise RuntimeError(f"envs {np.flatnonzero(self._prev_done).tolist()} are done: reset them with "
                                "reset(options={'reset_mask': mask}) (autoreset_mode=DISABLED)")
 
-        obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1)
-        self._steps += 1
         info_speed, info_direction = self._speed.copy(), self._direction.copy()
-        if cfg.current.time_varying:
-            k = np.minimum(self._steps - 1, cfg.max_episode_steps - 1)
+        step_current = (self._cx, self._cy)
+        if cfg.current.time_varying:  # the observation's velocity over ground sees the next period's current
+            k = np.minimum(self._steps, cfg.max_episode_steps - 1)
             self._speed, self._direction = cfg.current.advance(self._speed, self._direction,
                                                                self._noise[np.arange(n), k], cfg.dt)
             self._update_current_velocity()
+        obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1, *step_current)
+        self._steps += 1
 
         violation = worst_c > VIOLATION_TOLERANCE
         cost = violation.astype(np.float64)
@@ -241,7 +242,7 @@ class ViableMarineVectorEnv(VectorEnv):
             info[f"_{key}"] = np.ones(n, dtype=bool)
         episode = {"episode_cost": self._episode_cost.copy(), "episode_violations": self._episode_violations.copy(),
                    "episode_max_constraint": self._episode_max_c.copy(), "episode_success": in_goal.copy(),
-                   "time_to_goal": self._time_to_goal.copy(),
+                   "is_success": in_goal.copy(), "time_to_goal": self._time_to_goal.copy(),
                    "episode_saturated_steps": self._episode_saturated.copy()}
         ended = done & ~autoreset  # autoreset envs were simulated from a finished state: discard them
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
@@ -280,17 +281,17 @@ class ViableMarineVectorEnv(VectorEnv):
 
     # -- helpers -------------------------------------------------------------------------------------------------
 
-    def _simulate(self, a0: np.ndarray, a1: np.ndarray):
-        """One control period of every sub-env: the compiled loop, or the kernels on numpy arrays."""
+    def _simulate(self, a0: np.ndarray, a1: np.ndarray, cx, cy):
+        """One control period of every sub-env under the current ``(cx, cy)``, observed under the
+        current of the next period: the compiled loop, or the kernels on numpy arrays."""
         n = self.num_envs
         if self._batch is not None:
             obs, cons, out = self._batch_out
-            cx = np.broadcast_to(np.asarray(self._cx, dtype=np.float64), (n,))
-            cy = np.broadcast_to(np.asarray(self._cy, dtype=np.float64), (n,))
-            self._batch(self._S, a0, a1, cx, cy, obs, cons, out)
+            as_n = lambda v: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,))  # noqa: E731
+            self._batch(self._S, a0, a1, as_n(cx), as_n(cy), as_n(self._cx), as_n(self._cy), obs, cons, out)
             return (obs.copy(), cons.copy(), out[:, 3].copy(), out[:, 0].copy(), out[:, 1].copy(), out[:, 2] > 0.5,
                     out[:, 4].copy(), out[:, 5] > 0.5)
-        S, f_p, f_st, saturated, worst_c = self._step_kernel(*self._S, a0, a1, self._cx, self._cy)
+        S, f_p, f_st, saturated, worst_c = self._step_kernel(*self._S, a0, a1, cx, cy)
         self._S = np.stack(S)
         entries, cons, _, goal_distance, in_goal = self._evaluate(*S, self._cx, self._cy)
         saturated = np.broadcast_to(saturated, (n,)).copy()

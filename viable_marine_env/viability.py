@@ -247,7 +247,11 @@ def sample_viable_states_each(rngs: list[np.random.Generator], sensor: SensorPar
     """
     if not rngs:
         return np.zeros((0, 6))
+    if not margin >= 0:
+        raise ValueError(f"margin={margin!r} is not allowed: margin must be >= 0")
     y_max = sensor.L_max if y_max is None else float(y_max)
+    if not y_max > 0:
+        raise ValueError(f"y_max={y_max!r} is not allowed: y_max must be > 0 m")
     low = np.array([-sensor.L_max, -y_max, -sensor.psi_max])
     high = np.array([0.0, y_max, sensor.psi_max])
     out = np.zeros((len(rngs), 6))
