@@ -5,7 +5,8 @@
 For each command source (random commands, an adversary that always pushes toward the nearest
 boundary, the paper's plain convergent law), in still water and under an unknown current at
 ``delta_max = 0.05 m/s`` whose direction drifts (any direction), and for each filter (QP, the
-paper's switching law, none): ``--episodes`` seeded episodes from states uniform over K (margin
+paper's switching law, none; and, with ``--filters``, ablations of the QP filter: ``qp-no-lag``,
+``qp-no-margin``, ``qp-constant-margin``): ``--episodes`` seeded episodes from states uniform over K (margin
 0.05), 30 s each at dt = 0.05 s, violations checked at every RK4 substep. Reports the violating
 episodes, the worst ``max_j c_j``, the intervention and backup rates; writes ``table.md`` and
 ``table.json`` into ``--out``. The test suite runs the same function on 300 episodes.
@@ -32,6 +33,10 @@ from ._report import first_violated_counts, first_violated_text, write_report
 
 POLICIES = ("random", "adversarial", "convergent")
 FILTERS = ("qp", "switching", "none")
+#: ablations of the QP filter (--filters): no lag model (the paper's first-order rows on the command),
+#: no sampled-data tightening, the constant part of the tightening only
+ABLATIONS = {"qp-no-lag": {"lag": False}, "qp-no-margin": {"sampled_data_margin": 0.0, "sampled_data_scale": 0.0},
+             "qp-constant-margin": {"sampled_data_scale": 0.0}}
 CURRENTS = ("nominal", "drifting")
 
 
@@ -51,8 +56,8 @@ def run_cell(policy: str, current: str, flt: str, episodes: int, seed: int = 7, 
         base = ViableMarineVectorEnv(len(chunk), current=None if current == "nominal" else drifting_current(),
                                      horizon=30.0)
         env = base
-        if flt == "qp":
-            env = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base))
+        if flt == "qp" or flt in ABLATIONS:
+            env = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base, **ABLATIONS.get(flt, {})))
         elif flt == "switching":
             env = VectorSafetyFilterWrapper(base, SwitchingFilter.from_env(base))
         commands = {"random": RandomPolicy(seed + k), "adversarial": AdversarialPolicy(),
@@ -78,7 +83,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=7)
-    parser.add_argument("--filters", nargs="+", default=list(FILTERS), choices=FILTERS)
+    parser.add_argument("--filters", nargs="+", default=list(FILTERS), choices=list(FILTERS) + list(ABLATIONS))
     parser.add_argument("--out", type=Path, default=Path("results/filter_mc"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
