@@ -185,7 +185,11 @@ def write_tables(table: list[dict], out: Path, meta: dict) -> None:
         "mean ± std over training seeds. Success: in G (on the goal circle within 5 cm, +r_b under a current, "
         "facing the target within 0.1 rad) at the end of the episode; time to goal: first entry, successful "
         "episodes only; worst c_j is capped at 1 in the mean (a run leaving through the domain sends tan to inf).",
-        f"Command: `{meta['command']}` ({meta['wall_seconds'] / 60:.1f} min on this machine).",
+        f"Command: `{meta['command']}` ({meta['wall_seconds'] / 60:.1f} min on this machine"
+        + (f", resumed: {meta['trained']} of {len(meta['trainings'])} trainings ran in this call" if
+           meta.get("trained", 0) < len(meta.get("trainings", [])) else "")
+        + (f"; training compute of the grid, summed over runs: {meta['train_seconds_total'] / 60:.1f} min"
+           if meta.get("train_seconds_total") else "") + ").",
     ]
     (out / "table.md").write_text("\n".join(lines + notes) + "\n")
     import csv
@@ -309,6 +313,18 @@ def _trajectories(evals: list[EvalJob], out: Path) -> None:
     plt.close(fig)
 
 
+def _train_seconds(trains: list[TrainJob]) -> float:
+    """Wall seconds of the grid's trainings, read from each run's ``config.yaml`` (also when resumed)."""
+    import yaml
+
+    total = 0.0
+    for job in trains:
+        config = Path(job.out) / "config.yaml"
+        if config.is_file():
+            total += float((yaml.safe_load(config.read_text()) or {}).get("train_seconds", 0.0))
+    return total
+
+
 def run_benchmark(out: Path, quick: bool = False, workers: int = 1, use_ray: bool = False,
                   ray_address: str | None = None, command: str = "", **grid_options) -> list[dict]:
     """Train and evaluate the grid, write the tables and plots; returns the aggregated rows."""
@@ -322,7 +338,8 @@ def run_benchmark(out: Path, quick: bool = False, workers: int = 1, use_ray: boo
     table = _aggregate(rows)
     meta = {"command": command or "python -m agents.benchmark", "episodes": evals[0].episodes if evals else 0,
             "wall_seconds": time.perf_counter() - start, "quick": quick,
-            "trainings": [asdict(job) for job in trains]}
+            "trainings": [asdict(job) for job in trains], "trained": len(todo),
+            "train_seconds_total": _train_seconds(trains)}
     write_tables(table, out, meta)
     _learning_curves(trains, out)
     _success_vs_violation(rows, out)

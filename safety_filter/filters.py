@@ -29,7 +29,8 @@ The diagnostics (``info``), the same keys for every call:
 
 from __future__ import annotations
 
-from typing import Any
+from functools import lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -37,8 +38,9 @@ from viable_marine_env.control import switching_law, viable_command
 from viable_marine_env.params import SensorParams, TaskParams
 from viable_marine_env.viability import viability_constraints
 
-from .model import ConstraintModel, MarineConstraintModel
-from .qp import ACTIVE, INACTIVE, INFEASIBLE, least_violation, solve_batch, solve_qpsolvers
+from .model import ConstraintModel, MarineConstraintModel, Rows
+from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, _compiled_kernel, least_violation, solve_batch,
+                 solve_qpsolvers)
 
 __all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES"]
 
@@ -54,7 +56,7 @@ def _batch(state, command):
     if s2.ndim != 2 or w2.ndim != 2 or w2.shape[1] != 2 or len(s2) != len(w2):
         raise ValueError(f"state and command must have shapes (n,) and (2,), or (N, n) and (N, 2); "
                          f"got {s.shape} and {w.shape}")
-    if not np.all(np.isfinite(s2)):
+    if not np.isfinite(s2).all():
         raise ValueError("state must be finite (the filter needs the true state)")
     return s2, w2, single
 
@@ -147,32 +149,53 @@ class QPSafetyFilter:
         :return: the viable command (same shape as ``command``) and the diagnostics
         """
         states, w_nom, single = _batch(state, command)
-        rows = self.model.rows(states)
-        invalid = ~np.all(np.isfinite(w_nom), axis=1)
-        w_ref = np.where(invalid[:, None], 0.0, w_nom)  # an invalid command is replaced by "stop"
-        low, high = self.model.command_low, self.model.command_high
-        if self.solver == "exact":
-            sol = solve_batch(rows.A, rows.b, w_ref, self.weights, low, high)
+        invalid = ~np.isfinite(w_nom).all(axis=1)
+        w_ref = np.where(invalid[:, None], 0.0, w_nom) if invalid.any() else w_nom  # invalid: "stop"
+        fused = self._fused_kernel()
+        if fused is not None:  # rows, solve and diagnostics in one compiled loop (the hot path of training)
+            out = _fused_call(fused, states, w_ref, self.weights, self.model.command_low, self.model.command_high,
+                              len(self.model.row_names))
+            rows, w, status = out.rows, out.w, out.status
+            if not (invalid.any() or (status == INFEASIBLE).any()):
+                info = {"u_nom": w_nom.copy(), "u_applied": w.copy(), "intervened": out.correction > 1e-12,
+                        "status": STATUS_NAMES[status], "backup": np.zeros(len(w), dtype=bool),
+                        "invalid_command": invalid, "active_rows": out.active, "constraints": rows.values,
+                        "barrier": rows.barrier, "margins": out.margins, "correction": out.correction,
+                        "violation": np.zeros(len(w))}
+                return _unbatch(w, info, single)
+        elif self.solver == "exact":
+            rows = self.model.rows(states)
+            sol = solve_batch(rows.A, rows.b, w_ref, self.weights, self.model.command_low, self.model.command_high)
             w, status = sol.w, sol.status.astype(np.int8)
         else:
+            rows = self.model.rows(states)
+            low, high = self.model.command_low, self.model.command_high
             w = solve_qpsolvers(rows.A, rows.b, w_ref, self.weights, low, high, self.solver, **self.solver_options)
             status = np.where(np.all(np.isfinite(w), axis=1), ACTIVE, INFEASIBLE).astype(np.int8)
             kept = status == ACTIVE
             status[kept & np.all(np.abs(w - w_ref) <= 1e-9 * (1 + np.abs(w_ref)), axis=1)] = INACTIVE
-        failed = (status == INFEASIBLE) | ~np.all(np.isfinite(w), axis=1)
+        failed = (status == INFEASIBLE) | ~np.isfinite(w).all(axis=1)
         violation = np.zeros(len(w))
         if failed.any():
             w[failed], violation[failed] = self._backup(states[failed], rows, failed, w_ref[failed])
         status = np.where(failed | invalid, _BACKUP, status)
         return _unbatch(w, self._info(w_nom, w, status, invalid, rows, violation), single)
 
+    def _fused_kernel(self):
+        """The compiled rows + exact solve + diagnostics loop, when the model has compiled rows and numba is
+        installed (else None: the same steps run one by one)."""
+        if self.solver != "exact" or not hasattr(self.model, "compiled_rows"):
+            return None
+        rows_kernel, solve_kernel = self.model.compiled_rows(), _compiled_kernel()
+        if rows_kernel is None or solve_kernel is None:
+            return None
+        return _make_fused(rows_kernel, solve_kernel)
+
     def _backup(self, states, rows, mask, w_ref):
         sub_A, sub_b = rows.A[mask], rows.b[mask]
         low, high = self.model.command_low, self.model.command_high
         t_star, w_star = least_violation(sub_A, sub_b, low, high)
         if self.backup == "viable_law":
-            from .model import Rows
-
             sub = Rows(sub_A, sub_b, rows.values[mask], rows.barrier[mask])
             return self.model.backup_command(states, sub), np.maximum(t_star, 0.0)
         # the relaxed QP: every row loosened by the least violation (feasible by construction)
@@ -183,10 +206,14 @@ class QPSafetyFilter:
         return w, np.maximum(t_star, 0.0)
 
     def _info(self, w_nom, w, status, invalid, rows, violation) -> dict[str, Any]:
-        delta = np.where(invalid[:, None], 0.0, w - np.where(invalid[:, None], 0.0, w_nom))
-        correction = np.sqrt(np.einsum("nk,k,nk->n", delta, self.weights, delta))
-        margins = rows.b - np.einsum("njk,nk->nj", rows.A, w)
-        row_norm = np.linalg.norm(rows.A, axis=2)
+        # two command entries: written out, cheaper than einsum/norm on the small batches of training
+        d_u, d_r = w[:, 0] - w_nom[:, 0], w[:, 1] - w_nom[:, 1]
+        correction = np.sqrt(self.weights[0] * d_u * d_u + self.weights[1] * d_r * d_r)
+        if invalid.any():
+            correction[invalid] = 0.0
+        A_u, A_r = rows.A[..., 0], rows.A[..., 1]
+        margins = rows.b - (A_u * w[:, :1] + A_r * w[:, 1:])
+        row_norm = np.hypot(A_u, A_r)
         return {
             "u_nom": w_nom.copy(),
             "u_applied": w.copy(),
@@ -203,15 +230,57 @@ class QPSafetyFilter:
         }
 
 
+class _FusedResult(NamedTuple):
+    rows: Rows
+    w: np.ndarray
+    status: np.ndarray
+    margins: np.ndarray
+    active: np.ndarray
+    correction: np.ndarray
+
+
+@lru_cache(maxsize=32)
+def _make_fused(rows_kernel, solve_kernel):
+    """One compiled call: the model's rows, the exact solve (:func:`~safety_filter.qp.solve_batch`'s loop),
+    then the row slacks, the active rows and the correction, as :meth:`QPSafetyFilter._info` computes them."""
+    import numba
+
+    def fused(S, w_cmd, weights, low, high, tol, A, b, values, barrier, w, status, active_all, mult, margins,
+              active, correction):
+        rows_kernel(S, A, b, values, barrier)
+        solve_kernel(A, b, w_cmd, weights, low, high, tol, w, status, active_all, mult)
+        n, J = b.shape
+        for i in range(n):
+            d_u, d_r = w[i, 0] - w_cmd[i, 0], w[i, 1] - w_cmd[i, 1]
+            correction[i] = np.sqrt(weights[0] * d_u * d_u + weights[1] * d_r * d_r)
+            for j in range(J):
+                a_u, a_r = A[i, j, 0], A[i, j, 1]
+                margins[i, j] = b[i, j] - (a_u * w[i, 0] + a_r * w[i, 1])
+                active[i, j] = margins[i, j] <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
+
+    return numba.njit(fused)
+
+
+def _fused_call(fused, states, w_cmd, weights, low, high, J: int) -> _FusedResult:
+    n = len(states)
+    A, b, values, barrier = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
+    w, status = np.empty((n, 2)), np.empty(n, dtype=np.int8)
+    active_all, mult = np.empty((n, J + 4), dtype=np.bool_), np.empty((n, J + 4))
+    margins, active, correction = np.empty((n, J)), np.empty((n, J), dtype=np.bool_), np.empty(n)
+    fused(np.ascontiguousarray(states), np.ascontiguousarray(w_cmd), weights, low, high, FEAS_TOL, A, b, values,
+          barrier, w, status, active_all, mult, margins, active, correction)
+    return _FusedResult(Rows(A, b, values, barrier), w, status, margins, active, correction)
+
+
 def default_sampled_data_margin(dt: float) -> tuple[float, float]:
     """The rows' tightening for a command held over ``dt``: ``(0.1 dt, 0.4 dt)``, i.e. at dt = 0.05 s a
     margin of 0.005 (units of h') plus 2% of each row's norm in normalised command units.
 
     Both scale with the period, as the drift of a row's derivative within it does. Their values come
     from the Monte-Carlo campaign (``scripts/monte_carlo_filter.py``): with no margin 20-34% of the
-    adversarial and convergent episodes exceed K (by <= 1e-3); with the constant part alone one
-    episode in 60,000 did (an adversary against a steep row near tan's pole, under the current);
-    with both, none.
+    adversarial and convergent episodes exceed K (by <= 1.1e-4 in still water); with the constant part
+    alone one episode in 60,000 did (an adversary against the steep row c2 near tan's pole, under the
+    current); with both, none.
     """
     return 0.1 * dt, 0.4 * dt
 

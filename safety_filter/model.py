@@ -29,13 +29,16 @@ domain. For each constraint ``c_j`` (gradient ``G``, Hessian ``H`` w.r.t. the po
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from viable_marine_env.control import sway_acceleration, viable_command
+from viable_marine_env import _ops
+from viable_marine_env.control import viable_command
+from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
-from viable_marine_env.viability import CONSTRAINT_NAMES, constraint_derivatives
+from viable_marine_env.viability import CONSTRAINT_NAMES, constraint_derivatives, make_derivative_kernel
 
 __all__ = ["Rows", "ConstraintModel", "MarineConstraintModel"]
 
@@ -134,57 +137,43 @@ class MarineConstraintModel:
         self.command_low = np.array([-u_max, -r_max])
         self.command_high = np.array([u_max, r_max])
 
-    def rows(self, states: np.ndarray) -> Rows:
+    def rows(self, states: np.ndarray, accelerate: bool | None = None) -> Rows:
         """The rows of eq. (21)-(22)/(31) generalised to all of K (SPEC §4), for states ``(N, 6)``.
 
         Every ``c_j`` is affine in x and y: its Hessian has only the entries ``h_xpsi`` and
         ``h_psipsi``, so with ``q = (x', y', psi')`` through the water, ``H q = (h_xpsi q_psi, 0,
         h_xpsi q_x + h_psipsi q_psi)`` and the xy-block of H is zero (the current's quadratic terms vanish).
+
+        :param accelerate: the numba-compiled loop over the states (default: when numba is installed;
+            it saves the ~100 us of numpy calls per batch that dominate small batches); ``False``: numpy
         """
         s = np.asarray(states, dtype=float)
-        J = 5 if self.include_domain else 4
+        J = len(self.row_names)
+        kernel = self.compiled_rows() if accelerate in (None, True) else None
+        if accelerate and kernel is None:
+            raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
+        if kernel is not None:
+            n = len(s)
+            A, b, c, h = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
+            kernel(np.ascontiguousarray(s), A, b, c, h)
+            return Rows(A, b, c, h)
+        row, sway = _make_row_kernel(*self._kernel_key(), ops=_ops.ARRAY)
+        c, G, h_xpsi, h_psipsi = (part[:, :J] for part in constraint_derivatives(s[:, :3], self.sensor))
         psi, u, v, r = s[:, 2], s[:, 3:4], s[:, 4:5], s[:, 5:6]
-        c, G, h_xpsi, h_psipsi = constraint_derivatives(s[:, :3], self.sensor)
-        if J < 5:
-            c, G, h_xpsi, h_psipsi = c[:, :J], G[:, :J], h_xpsi[:, :J], h_psipsi[:, :J]
-        cos, sin = np.cos(psi)[:, None], np.sin(psi)[:, None]
-        G_x, G_y, g_r = G[..., 0], G[..., 1], G[..., 2]
-        g_u = G_x * cos + G_y * sin  # gradient along the body axes
-        g_v = -G_x * sin + G_y * cos
-        c_dot0 = g_u * u + g_v * v + g_r * r  # grad c . eta_dot without the current
-        if self.known_current is not None:
-            dx, dy = self.known_current
-            cur_c = G_x * dx + G_y * dy
-        else:
-            g_norm = np.hypot(G_x, G_y)
-            cur_c = self.delta_max * g_norm  # worst case of grad_xy c . delta over ||delta|| <= delta_max
+        A_u, A_r, b, h = row(c, G[..., 0], G[..., 1], G[..., 2], h_xpsi, h_psipsi, np.cos(psi)[:, None],
+                             np.sin(psi)[:, None], u, v, r, sway(u, v, r))
+        return Rows(np.stack([A_u, A_r], axis=-1), b, c, h)
 
-        if self.tau == 0.0:
-            A = np.stack([g_u, g_r], axis=-1)
-            drift = g_v * v + cur_c
-            h = c
-        else:
-            tau = self.tau
-            q_x = u * cos - v * sin  # velocity through the water in G
-            Hq_x = h_xpsi * r  # (H q)_x; (H q)_y = 0
-            qHq = 2.0 * h_xpsi * q_x * r + h_psipsi * r * r
-            v_dot = sway_acceleration(u, v, r, self.vehicle)
-            # grad c . q' with q' = R (u' - r v, v' + r u, r') and the autopilot's u', r' (command terms apart)
-            gq = g_u * (-self.k_u * u - r * v) + g_v * (v_dot + r * u) + g_r * (-self.k_r * r)
-            if self.known_current is not None:
-                cur_h = 2.0 * Hq_x * dx  # 2 delta . (H q)_xy + delta^T H_xy,xy delta, the latter zero
-            else:
-                safe = g_norm > 1e-12
-                n_x = np.where(safe, G_x / np.where(safe, g_norm, 1.0), 0.0)
-                # worst cases of delta . (H q)_xy (in eta_dot^T H q) and of tau delta_max d||grad_xy c||/dt
-                cur_h = self.delta_max * (np.abs(Hq_x) + n_x * Hq_x)
-            h = c + tau * (c_dot0 + cur_c)
-            A = tau * np.stack([g_u * self.k_u, g_r * self.k_r], axis=-1)
-            drift = c_dot0 + cur_c + tau * (qHq + gq + cur_h)
-        b = -self.gamma * h - drift - self.sampled_data_margin
-        if self.sampled_data_scale:
-            b = b - self.sampled_data_scale * np.hypot(A[..., 0] * self.command_high[0], A[..., 1] * self.command_high[1])
-        return Rows(A, b, c, h)
+    def compiled_rows(self):
+        """The numba-compiled ``rows(S, A, b, values, barrier)`` loop filling preallocated arrays, or None
+        without numba (a :class:`~safety_filter.QPSafetyFilter` fuses it with its solve when present)."""
+        return _compiled_rows(self._kernel_key())
+
+    def _kernel_key(self) -> tuple:
+        dx, dy = (0.0, 0.0) if self.known_current is None else (float(v) for v in self.known_current)
+        return (self.vehicle, self.sensor, len(self.row_names), self.tau, self.gamma, self.k_u, self.k_r, dx, dy,
+                self.delta_max, self.sampled_data_margin, self.sampled_data_scale, float(self.command_high[0]),
+                float(self.command_high[1]))
 
     def backup_command(self, states: np.ndarray, rows: Rows) -> np.ndarray:
         """The paper's viable law of the most critical row (the largest barrier value), Section 5.3:
@@ -194,3 +183,75 @@ class MarineConstraintModel:
         j = np.argmax(rows.barrier, axis=1) + 1
         u, r = viable_command(j, s[:, :3], self.task)
         return np.clip(np.stack([u, r], axis=-1), self.command_low, self.command_high)
+
+
+def _make_row_kernel(vehicle: VehicleParams, sensor: SensorParams, J: int, tau: float, gamma: float, k_u: float,
+                     k_r: float, dx: float, dy: float, delta_max: float, sampled_data_margin: float,
+                     sampled_data_scale: float, u_max: float, r_max: float, ops):
+    """``row(c, G_x, G_y, g_r, h_xpsi, h_psipsi, cos, sin, u, v, r, v_dot) -> (A_u, A_r, b, h)``, the row of one
+    constraint (floats, or arrays that broadcast), and ``sway(u, v, r) -> v_r'`` of (27e).
+
+    ``(dx, dy)`` is a known current (zero otherwise) and ``delta_max`` the bound of an unknown one (zero
+    for a known one), so one formula covers still water, a known and an unknown current.
+    """
+    hypot, maximum = ops.hypot, ops.maximum
+    derivative = make_derivative(vehicle, ops, still_water=True)
+    plain = tau == 0.0
+
+    def sway(u, v, r):
+        return derivative(0.0, 0.0, 0.0, u, v, r, 0.0, 0.0, 0.0, 0.0)[4]
+
+    def row(c, G_x, G_y, g_r, h_xpsi, h_psipsi, cos, sin, u, v, r, v_dot):
+        g_u = G_x * cos + G_y * sin  # gradient along the body axes
+        g_v = -G_x * sin + G_y * cos
+        c_dot0 = g_u * u + g_v * v + g_r * r  # grad c . eta_dot without the current
+        g_norm = hypot(G_x, G_y)
+        # a known current exactly; an unknown one by the worst case of grad_xy c . delta, ||delta|| <= delta_max
+        cur_c = G_x * dx + G_y * dy + delta_max * g_norm
+        if plain:  # the paper's first-order condition (21)-(22)/(31) on the command
+            A_u, A_r = g_u, g_r
+            drift = g_v * v + cur_c
+            h = c
+        else:  # h = c + tau c', h' <= -gamma h, with the autopilot's first-order tracking
+            q_x = u * cos - v * sin  # velocity through the water in G
+            Hq_x = h_xpsi * r  # (H q)_x; (H q)_y = 0
+            qHq = 2.0 * h_xpsi * q_x * r + h_psipsi * r * r
+            # grad c . q' with q' = R (u' - r v, v' + r u, r') and the autopilot's u', r' (command terms apart)
+            gq = g_u * (-k_u * u - r * v) + g_v * (v_dot + r * u) + g_r * (-k_r * r)
+            n_x = G_x / maximum(g_norm, 1e-12)  # G_x = 0 where g_norm = 0 (the domain row)
+            # 2 delta . (H q)_xy for a known current (delta^T H_xy,xy delta is zero); for an unknown one the
+            # worst cases of delta . (H q)_xy and of tau delta_max d||grad_xy c||/dt
+            cur_h = 2.0 * Hq_x * dx + delta_max * (abs(Hq_x) + n_x * Hq_x)
+            h = c + tau * (c_dot0 + cur_c)
+            A_u, A_r = tau * (g_u * k_u), tau * (g_r * k_r)
+            drift = c_dot0 + cur_c + tau * (qHq + gq + cur_h)
+        b = -gamma * h - drift - sampled_data_margin - sampled_data_scale * hypot(A_u * u_max, A_r * r_max)
+        return A_u, A_r, b, h
+
+    return ops.jit(row), ops.jit(sway)
+
+
+@lru_cache(maxsize=32)
+def _compiled_rows(key: tuple):
+    """The numba-compiled loop of :meth:`MarineConstraintModel.rows` over the states, or None without numba."""
+    ops = _ops.compiled_scalar_ops()
+    if ops is None:
+        return None
+    vehicle, sensor, J = key[0], key[1], key[2]
+    row, sway = _make_row_kernel(*key, ops=ops)
+    derivatives = make_derivative_kernel(sensor, ops)
+    sincos = ops.sincos
+
+    def rows(S, A, b, values, barrier):
+        for i in range(S.shape[0]):
+            psi, u, v, r = S[i, 2], S[i, 3], S[i, 4], S[i, 5]
+            c, d = derivatives(S[i, 0], S[i, 1], psi)
+            sin, cos = sincos(psi)
+            v_dot = sway(u, v, r)
+            for j in range(J):
+                g = d[j]
+                A_u, A_r, b_j, h_j = row(c[j], g[0], g[1], g[2], g[3], g[4], cos, sin, u, v, r, v_dot)
+                A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
+                values[i, j], barrier[i, j] = c[j], h_j
+
+    return ops.jit(rows)

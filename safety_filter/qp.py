@@ -311,7 +311,8 @@ def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
     t = np.where(feasible, x[..., 2], np.inf)
     best = np.argmin(t, axis=1)
     t_star = t[np.arange(n), best]
-    w_star = x[np.arange(n), best, :2]
+    # a vertex on a box face, up to the roundoff of the 3x3 solve (|t*| can be ~1e6 for a nearly-zero row)
+    w_star = np.clip(x[np.arange(n), best, :2], low, high)
     # without a usable row (all rows zero) the violation is that of the constant rows; keep the box centre
     none = ~np.isfinite(t_star)
     if none.any():
@@ -324,7 +325,8 @@ def solve_qpsolvers(A, b, w_cmd, weights, low, high, solver: str = "osqp", **sol
     """The same QP, one problem at a time, with a ``qpsolvers`` backend (NaN where it fails).
 
     For OSQP pass tight tolerances (``eps_abs=1e-10, eps_rel=1e-10, polish=True``) to agree with
-    :func:`solve_batch` to 1e-6; its defaults are accurate to ~1e-3 only.
+    :func:`solve_batch` to 1e-6; with its defaults (eps 1e-3, no polishing) it is off by up to 0.3 on
+    ``scripts/bench_speed.py``'s problems (its table gives the median too).
     """
     import qpsolvers
 

@@ -90,7 +90,8 @@ class VectorSafetyFilterWrapper(_Filtering, VectorWrapper):
             reward = reward - self.correction_penalty * np.where(restarting, 0.0, finfo["correction"]) ** 2
         if not restarting.all():  # as SyncVectorEnv of SafetyFilterWrapper envs: masked per sub-env
             mask = ~restarting
-            info["safety_filter"] = {**finfo, **{f"_{k}": mask.copy() for k in finfo}}
+            # one mask array shared by every key's "_key" (read-only by convention, as the infos are)
+            info["safety_filter"] = {**finfo, **dict.fromkeys([f"_{k}" for k in finfo], mask)}
             info["_safety_filter"] = mask
         return obs, reward, terminated, truncated, info
 

@@ -1,7 +1,7 @@
 """Speed of the hot paths, measured side by side in one run (medians of repeats): env step, vector env,
 filter solve, and training with the filter in the loop.
 
-    python -m scripts.bench_speed --out results/speed            # about 5 minutes
+    python -m scripts.bench_speed --out results/speed            # about 3 minutes
     python -m scripts.bench_speed --quick                        # a smaller budget
 
 Machines here are shared and noisy: read the ratios (measured in the same run), not the absolute times.
@@ -64,6 +64,19 @@ def env_step_pure_python(steps: int) -> float:
     return float(result.stdout.strip().splitlines()[-1])
 
 
+def sync_pure_python(n: int, steps: int) -> float:
+    """Env-steps per second of SyncVectorEnv over single envs without numba, in a fresh process."""
+    code = ("import sys, time, numpy as np, gymnasium as gym, viable_marine_env; "
+            f"sync = gym.vector.SyncVectorEnv([lambda: gym.make('ViableMarine-v0') for _ in range({n})]); "
+            "sync.reset(seed=0); "
+            f"a = np.random.default_rng(0).uniform(-1, 1, ({steps}, {n}, 2)).astype(np.float32); "
+            "t = time.perf_counter(); [sync.step(x) for x in a]; "
+            f"print({n} * {steps} / (time.perf_counter() - t))")
+    env = dict(os.environ, VIABLE_MARINE_JIT="0")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    return float(result.stdout.strip().splitlines()[-1])
+
+
 def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
     """Env-steps per second of the native vector env (compiled loop and numpy) and of SyncVectorEnv."""
     import gymnasium as gym
@@ -80,13 +93,42 @@ def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
             env = ViableMarineVectorEnv(n, accelerate=accelerate)
             env.reset(seed=0)
             env.step(actions[0])
-            out[f"{label} N={n}"] = n * steps / _median_time(lambda env=env: [env.step(a) for a in actions], repeats)
+            # at small N each step costs Python (~1 ms on the numpy path): a shorter run suffices
+            run = actions[: max(5, min(steps, (20_000 if accelerate else 2_000)))]
+            out[f"{label} N={n}"] = n * len(run) / _median_time(lambda env=env, run=run: [env.step(a) for a in run],
+                                                                 repeats)
         if n in sync_sizes:
             sync = gym.vector.SyncVectorEnv([lambda: gym.make("ViableMarine-v0") for _ in range(n)])
             sync.reset(seed=0)
             short = actions[: max(3, steps // 10)]
             out[f"SyncVectorEnv N={n}"] = n * len(short) / _median_time(lambda: [sync.step(a) for a in short], repeats)
     return out
+
+
+def vector_kernel_share(n: int, steps: int) -> dict:
+    """Seconds per vehicle-step of the native vector env's compiled physics loop alone, and of its whole step."""
+    from viable_marine_env import ViableMarineVectorEnv
+
+    env = ViableMarineVectorEnv(n)
+    if env._batch is None:
+        return {}
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
+    env.step(actions[0])
+    kernel, inside = env._batch, [0.0]
+
+    def timed(*args):
+        t = time.perf_counter()
+        kernel(*args)
+        inside[0] += time.perf_counter() - t
+
+    env._batch = timed
+    t = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    total = time.perf_counter() - t
+    return {f"physics loop alone N={n} [s per vehicle-step]": inside[0] / (steps * n),
+            f"whole step N={n} [s per vehicle-step]": total / (steps * n)}
 
 
 def filter_speed(problems: int, sizes, repeats: int) -> dict:
@@ -130,7 +172,9 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
         w_osqp = solve_qpsolvers(rows.A[:k], rows.b[:k], commands[:k], weights, low, high, "osqp")
         w_daqp = solve_qpsolvers(rows.A[:k], rows.b[:k], commands[:k], weights, low, high, "daqp")
     ok = feasible & np.isfinite(w_osqp).all(axis=1)
-    out["max |exact - osqp default|"] = float(np.abs(exact.w[:k][ok] - w_osqp[ok]).max())
+    deviation = np.abs(exact.w[:k][ok] - w_osqp[ok]).max(axis=1)
+    out["max |exact - osqp default|"] = float(deviation.max())
+    out["median |exact - osqp default|"] = float(np.median(deviation))
     ok = feasible & np.isfinite(w_daqp).all(axis=1)
     out["max |exact - daqp|"] = float(np.abs(exact.w[:k][ok] - w_daqp[ok]).max())
     flt = QPSafetyFilter(model)
@@ -147,15 +191,17 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
 
 
 def training_throughput(timesteps: int, repeats: int) -> dict:
-    """PPO steps per second with and without the QP filter in the loop, interleaved runs."""
+    """PPO steps per second with and without the QP filter in the loop (medians of interleaved runs)."""
     import tempfile
 
     from agents.train import train
 
     out = {"none": [], "qp": []}
     with tempfile.TemporaryDirectory() as tmp:
+        for flt in ("none", "qp"):  # untimed: compilation and torch's first calls
+            train("ppo", flt, seed=0, timesteps=2048, out=Path(tmp) / f"warmup_{flt}")
         for r in range(repeats):
-            for flt in ("none", "qp"):
+            for flt in (("none", "qp") if r % 2 == 0 else ("qp", "none")):  # alternate who runs first
                 t = time.perf_counter()
                 train("ppo", flt, seed=r, timesteps=timesteps, out=Path(tmp) / f"{flt}{r}")
                 out[flt].append(timesteps / (time.perf_counter() - t))
@@ -174,8 +220,10 @@ def main(argv=None) -> None:
     results["env"]["ViableMarine-v0 raw, pure Python (VIABLE_MARINE_JIT=0)"] = env_step_pure_python(2000 if q else 10000)
     results["vector"] = vector_throughput((1, 64, 1024, 4096), 50_000 if q else 400_000, 3 if q else 5,
                                           sync_sizes=(1, 64, 1024))
+    results["vector"].update(vector_kernel_share(1024, 50 if q else 300))
+    results["vector"]["SyncVectorEnv N=1024, pure Python single envs"] = sync_pure_python(1024, 5 if q else 20)
     results["filter"] = filter_speed(300 if q else 2000, (1, 64, 1024, 16384), 3 if q else 5)
-    results["training"] = training_throughput(20_000 if q else 100_000, 1 if q else 3)
+    results["training"] = training_throughput(20_000 if q else 100_000, 1 if q else 5)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "speed.json").write_text(json.dumps(results, indent=2))
 
@@ -197,11 +245,21 @@ def main(argv=None) -> None:
         best = v.get(f"native N={n}", v[f"native numpy N={n}"])
         row += f"{best / sync:.0f}x SyncVectorEnv ({sync:,.0f} steps/s) |" if sync else " |"
         lines.append(row)
+    if "physics loop alone N=1024 [s per vehicle-step]" in v:
+        alone, whole = v["physics loop alone N=1024 [s per vehicle-step]"], v["whole step N=1024 [s per vehicle-step]"]
+        lines.append(f"| native vector env N = 1024: the compiled physics loop alone / the whole step | "
+                     f"{alone * 1e6:.2f} / {whole * 1e6:.2f} us per vehicle-step | the loop alone would be "
+                     f"{1.0 / alone / v['SyncVectorEnv N=1024']:.0f}x SyncVectorEnv |")
+    sync_pure = v["SyncVectorEnv N=1024, pure Python single envs"]
+    lines.append(f"| SyncVectorEnv N = 1024 of single envs without numba (VIABLE_MARINE_JIT=0) | {sync_pure:,.0f} steps/s | "
+                 f"native N = 1024 is {v.get('native N=1024', v['native numpy N=1024']) / sync_pure:.0f}x, "
+                 f"its numpy path {v['native numpy N=1024'] / sync_pure:.0f}x |")
     lines.append(f"| one exact solve / one OSQP solve (qpsolvers, default tolerances) | "
                  f"{f['exact one solve [s]'] * 1e6:.1f} / {f['osqp (default tolerances) one solve [s]'] * 1e6:.0f} us | "
                  f"{f['osqp (default tolerances) one solve [s]'] / f['exact one solve [s]']:.0f}x faster |")
-    lines.append(f"| accuracy: max deviation from DAQP / OSQP default from the exact solve | "
-                 f"{f['max |exact - daqp|']:.1e} / {f['max |exact - osqp default|']:.1e} | |")
+    lines.append(f"| accuracy: max deviation of DAQP / OSQP default from the exact solve | "
+                 f"{f['max |exact - daqp|']:.1e} / {f['max |exact - osqp default|']:.1e} (OSQP's median "
+                 f"{f['median |exact - osqp default|']:.1e}) | |")
     for n in (1, 64, 1024, 16384):
         lines.append(f"| batched exact solves, N = {n} | {f[f'solves/s compiled N={n}']:,.0f} /s (numpy path "
                      f"{f[f'solves/s numpy N={n}']:,.0f} /s); whole filter {f[f'filter calls (rows + solve) per state/s N={n}']:,.0f} states/s | |")

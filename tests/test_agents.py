@@ -112,6 +112,15 @@ def test_quick_benchmark_table_has_every_column(tmp_path):
         assert (tmp_path / name).stat().st_size > 10_000
     filtered = [row for row in table if "QP filter" in row["policy"]]
     assert all(row["violation_rate"] == 0.0 for row in filtered)
+    assert "training compute of the grid, summed over runs" in (tmp_path / "table.md").read_text()
+
+    from scripts.benchmark_starts import main as starts_main
+
+    starts_main(["--runs", str(tmp_path / "runs"), "--episodes", "12", "--out", str(tmp_path / "starts")])
+    report = json.loads((tmp_path / "starts" / "table.json").read_text())
+    assert set(report["success"]) == {"switching law (26)", "PPO trained with QP filter (seed 0)"}
+    assert all(len(s) == 12 for s in report["success"].values()) and len(report["polar_angle_deg"]) == 12
+    assert "PPO trained with QP filter (seed 0)" in (tmp_path / "starts" / "table.md").read_text()
 
 
 def test_rl_zoo3_trains_with_the_shipped_hyperparameters(tmp_path):

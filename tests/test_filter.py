@@ -85,6 +85,43 @@ def test_plain_rows_are_the_papers_condition_21_22():
     np.testing.assert_allclose(_h_dot_model(model, rows, commands), c_dot, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("options", [{}, {"current": "robust", "delta_max": 0.05, "sampled_data_margin": 0.005,
+                                          "sampled_data_scale": 0.02},
+                                     {"current": (0.05, 2.8)}, {"lag_time_constant": 0.0},
+                                     {"include_domain": False, "current": "robust", "delta_max": 0.05}])
+def test_compiled_rows_equal_the_numpy_rows(options):
+    """The numba loop over states (the default with numba) and the numpy path: one formula, same rows."""
+    from viable_marine_env._ops import compiled_scalar_ops
+
+    if compiled_scalar_ops() is None:
+        pytest.skip("numba is not installed (or VIABLE_MARINE_JIT=0): the numpy path is the only one")
+    states, _ = _states(5000, seed=3)
+    model = MarineConstraintModel(**options)
+    for fast, ref in zip(model.rows(states), model.rows(states, accelerate=False)):
+        assert fast.shape == ref.shape
+        # c_j near the poles of tan(psi -+ alpha) is large: compare relative to its size
+        np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("current", [None, "random"])
+def test_fused_compiled_filter_equals_the_step_by_step_filter(current, monkeypatch):
+    """The one-call compiled path (rows + solve + diagnostics) and the step-by-step path: the same output."""
+    flt = QPSafetyFilter.from_env(ViableMarineVectorEnv(2, current=current))
+    if flt._fused_kernel() is None:
+        pytest.skip("numba is not installed (or VIABLE_MARINE_JIT=0): there is no fused path")
+    states, commands = _states(5000, seed=4)
+    commands *= 1.3  # some out of range, some infeasible rows: both paths
+    for batch in (slice(0, 5000), slice(0, 16), slice(7, 8)):
+        w_fast, info_fast = flt.filter(states[batch], commands[batch])
+        with monkeypatch.context() as m:
+            m.setattr(flt, "_fused_kernel", lambda: None)
+            w_ref, info_ref = flt.filter(states[batch], commands[batch])
+        np.testing.assert_array_equal(w_fast, w_ref)
+        assert info_fast.keys() == info_ref.keys() == INFO_KEYS
+        for key in INFO_KEYS:
+            np.testing.assert_array_equal(info_fast[key], info_ref[key], err_msg=key)
+
+
 def test_filter_api_single_and_batch_and_fixed_diagnostics():
     env = gym.make("ViableMarine-v0")
     flt = QPSafetyFilter.from_env(env)

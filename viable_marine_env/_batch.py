@@ -8,6 +8,7 @@ same numbers (tests/test_vector_env.py checks it).
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -15,12 +16,14 @@ import numpy as np
 from .task import OBSERVATION_HIGH
 
 
+@lru_cache(maxsize=32)
 def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callable:
     """Build ``batch(S, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out) -> None`` from compiled kernels.
 
     ``S`` (6, N) is stepped in place under the current ``(cx, cy)`` and observed under ``(cx_obs,
     cy_obs)`` (the next period's); ``obs`` (N, 18) float32, ``cons`` (N, 5) and ``out`` (N, 6):
-    ``f_p, f_st, saturated, worst_c, goal_distance, in_goal`` are filled.
+    ``f_p, f_st, saturated, worst_c, goal_distance, in_goal`` are filled. Cached on the kernels (which
+    :meth:`EnvConfig.kernels` caches on the parameters): envs of one configuration share one compilation.
     """
     high = OBSERVATION_HIGH.copy()
 

@@ -104,6 +104,36 @@ def constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     return viability_constraints(eta, sensor)[..., :4]
 
 
+def make_derivative_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+    """Build ``d(x, y, psi) -> (c, rows)``: the five constraints and, per constraint, ``(dc/dx, dc/dy,
+    dc/dpsi, d2c/dx dpsi, d2c/dpsi2)`` (floats or arrays; constant entries are plain floats).
+
+    Every ``c_j`` is affine in ``y`` and in ``x``, so its Hessian has only these two distinct entries.
+    The psi-entries of grad c3, grad c4 are ``+-x tan(psi) sec(psi)``: (22b)-(22c) print ``+-x``.
+    """
+    constraint_values = make_constraint_kernel(sensor, ops)
+    tan, cos, wrap = ops.tan, ops.cos, ops.wrap
+    alpha, inv_psi_max = sensor.alpha, 1.0 / sensor.psi_max
+
+    def derivatives(x, y, psi):
+        t1, t2 = tan(psi - alpha), tan(psi + alpha)
+        s1, s2 = 1.0 + t1 * t1, 1.0 + t2 * t2  # sec^2(psi -+ alpha)
+        sec = 1.0 / cos(psi)
+        tan_psi = tan(psi)
+        sec_tan = sec * tan_psi
+        sec_curv = sec * (tan_psi * tan_psi + sec * sec)  # d2(sec psi)/dpsi2
+        rows = (
+            (-t1, 1.0, -x * s1, -s1, -2.0 * x * s1 * t1),  # (22a)
+            (t2, -1.0, x * s2, s2, 2.0 * x * s2 * t2),
+            (sec, 0.0, x * sec_tan, sec_tan, x * sec_curv),  # (22b), exact
+            (-sec, 0.0, -x * sec_tan, -sec_tan, -x * sec_curv),  # (22c), exact
+            (0.0, 0.0, wrap(psi) * inv_psi_max, 0.0, inv_psi_max),  # the domain
+        )
+        return constraint_values(x, y, psi), rows
+
+    return ops.jit(derivatives)
+
+
 def constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
     """The five constraints of K with their exact gradients and Hessians, in one pass.
 
@@ -113,25 +143,17 @@ def constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
     :return: ``c`` (..., 5), ``grad`` (..., 5, 3), ``h_xpsi`` (..., 5), ``h_psipsi`` (..., 5)
     """
     x, y, psi = _pose(eta)
-    t1, t2 = np.tan(psi - sensor.alpha), np.tan(psi + sensor.alpha)
-    s1, s2 = 1.0 + t1 * t1, 1.0 + t2 * t2  # sec^2(psi -+ alpha)
-    sec, tan = 1.0 / np.cos(psi), np.tan(psi)
-    psi_max = sensor.psi_max
-    psi_w = wrap_angle(psi)
-    zero, one = np.zeros_like(x), np.ones_like(x)
-    c = np.stack(make_constraint_kernel(sensor)(x, y, psi), axis=-1)
-    grad = np.stack([
-        np.stack([-t1, one, -x * s1], axis=-1),
-        np.stack([t2, -one, x * s2], axis=-1),
-        np.stack([sec, zero, x * tan * sec], axis=-1),  # exact: (22b) prints x for the last entry
-        np.stack([-sec, zero, -x * tan * sec], axis=-1),  # exact: (22c) prints -x
-        np.stack([zero, zero, psi_w / psi_max], axis=-1),
-    ], axis=-2)
-    sec_curv = sec * (tan * tan + sec * sec)  # d2(sec psi)/dpsi2
-    h_xpsi = np.stack([-s1, s2, sec * tan, -sec * tan, zero], axis=-1)
-    h_psipsi = np.stack([-2.0 * x * s1 * t1, 2.0 * x * s2 * t2, x * sec_curv, -x * sec_curv,
-                         one / psi_max], axis=-1)
-    return c, grad, h_xpsi, h_psipsi
+    values, rows = _array_derivative_kernel(sensor)(x, y, psi)
+    entries = np.empty(np.shape(x) + (5, 5))
+    for j, row in enumerate(rows):
+        for k, entry in enumerate(row):
+            entries[..., j, k] = entry
+    return np.stack(values, axis=-1), entries[..., :3], entries[..., 3], entries[..., 4]
+
+
+@lru_cache(maxsize=16)
+def _array_derivative_kernel(sensor: SensorParams):
+    return make_derivative_kernel(sensor, _ops.ARRAY)
 
 
 def constraint_jacobian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:

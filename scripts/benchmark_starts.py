@@ -1,0 +1,73 @@
+"""Which starts the benchmark's policies fail from: success rate by the start's polar angle.
+
+    python -m scripts.benchmark_starts --runs results/full/runs --out results/full/starts
+
+Re-runs seed 0 of the learned policies behind the QP filter, and the paper's switching law, on the
+benchmark's evaluation starts (``agents.benchmark.EVAL_SEED``) in still water, and tabulates success
+(in G at the end) by the polar angle of the start seen from the target, ``|atan2(y, -x)|``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.benchmark import EVAL_SEED
+from agents.evaluate import load_policy
+from agents.rollout import run_episodes
+from safety_filter import QPSafetyFilter, VectorSafetyFilterWrapper
+from viable_marine_env import ViableMarineVectorEnv
+from viable_marine_env.viability import sample_viable_states
+
+from ._report import write_report
+
+BINS = ((0, 30), (30, 45), (45, 55), (55, 90))
+
+
+def polar_angle_deg(states: np.ndarray) -> np.ndarray:
+    """Angle between the target's axis (-x) and the line from the target to the vehicle, in degrees."""
+    return np.degrees(np.abs(np.arctan2(states[:, 1], -states[:, 0])))
+
+
+def success_by_angle(policies: dict[str, tuple[str, bool]], starts: np.ndarray) -> dict[str, np.ndarray]:
+    """``{label: success per start}`` for ``{label: (policy spec, behind the QP filter)}``."""
+    out = {}
+    for label, (spec, filtered) in policies.items():
+        base = ViableMarineVectorEnv(len(starts))
+        env = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base)) if filtered else base
+        out[label] = run_episodes(env, load_policy(spec, base), starts).success.astype(bool)
+    return out
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=Path, default=Path("results/full/runs"))
+    parser.add_argument("--episodes", type=int, default=200, help="the benchmark's evaluation starts")
+    parser.add_argument("--out", type=Path, default=Path("results/full/starts"))
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    policies = {"switching law (26)": ("analytic:switching", False)}
+    for algo in ("ppo", "sac"):
+        model = args.runs / f"{algo}_qp_nominal_s0" / "model.zip"
+        if model.is_file():
+            policies[f"{algo.upper()} trained with QP filter (seed 0)"] = (str(model), True)
+    starts = sample_viable_states(args.episodes, EVAL_SEED, margin=0.05)
+    angle = polar_angle_deg(starts)
+    success = success_by_angle(policies, starts)
+    masks = [(angle >= lo) & (angle < hi) for lo, hi in BINS]
+    header = ["Policy (still water, behind the filter if learned)", "all"] + [
+        f"polar angle {lo}-{hi} deg (n = {int(m.sum())})" for (lo, hi), m in zip(BINS, masks)]
+    lines = [f"| {label} | {s.mean():.2f} | " + " | ".join(f"{s[m].mean():.2f}" if m.any() else "-" for m in masks)
+             + " |" for label, s in success.items()]
+    data = {"wall_seconds": time.perf_counter() - start, "bins": BINS,
+            "success": {k: v.tolist() for k, v in success.items()}, "polar_angle_deg": angle.tolist()}
+    print(write_report(args.out, "benchmark_starts", header, lines,
+                       f"Success: in G at the end of the episode; starts: sample_viable_states({args.episodes}, "
+                       f"{EVAL_SEED}, margin=0.05), the benchmark's.", data, argv))
+
+
+if __name__ == "__main__":
+    main()
