@@ -184,12 +184,12 @@ class QPSafetyFilter:
     def _fused_kernel(self):
         """The compiled rows + exact solve + diagnostics loop, when the model has compiled rows and numba is
         installed (else None: the same steps run one by one)."""
-        if self.solver != "exact" or not hasattr(self.model, "compiled_rows"):
-            return None
-        rows_kernel, solve_kernel = self.model.compiled_rows(), _compiled_kernel()
-        if rows_kernel is None or solve_kernel is None:
-            return None
-        return _make_fused(rows_kernel, solve_kernel)
+        if "_fused" not in self.__dict__:  # looked up once: the model's parameters are fixed
+            rows_kernel = self.model.compiled_rows() if hasattr(self.model, "compiled_rows") else None
+            solve_kernel = _compiled_kernel()
+            usable = self.solver == "exact" and rows_kernel is not None and solve_kernel is not None
+            self._fused = _make_fused(rows_kernel, solve_kernel) if usable else None
+        return self._fused
 
     def _backup(self, states, rows, mask, w_ref):
         sub_A, sub_b = rows.A[mask], rows.b[mask]

@@ -95,6 +95,9 @@ class MarineConstraintModel:
         and their derivative drifts fastest within a held period; >= 0
     :param include_domain: add the domain ``|psi| < pi/2 - alpha`` as a row (our fifth constraint)
     :param task: gains of the paper's viable laws (the ``viable_law`` backup)
+
+    The parameters are fixed at construction (the row kernels are built from them): build a new model
+    to change one.
     """
 
     def __init__(self, vehicle: VehicleParams = VehicleParams(), sensor: SensorParams = SensorParams(), *,
@@ -136,6 +139,7 @@ class MarineConstraintModel:
         self.row_names = CONSTRAINT_NAMES if self.include_domain else CONSTRAINT_NAMES[:4]
         self.command_low = np.array([-u_max, -r_max])
         self.command_high = np.array([u_max, r_max])
+        self._key = self._make_key()  # the kernels' parameters: fixed at construction (build a new model)
 
     def rows(self, states: np.ndarray, accelerate: bool | None = None) -> Rows:
         """The rows of eq. (21)-(22)/(31) generalised to all of K (SPEC §4), for states ``(N, 6)``.
@@ -170,6 +174,9 @@ class MarineConstraintModel:
         return _compiled_rows(self._kernel_key())
 
     def _kernel_key(self) -> tuple:
+        return self._key
+
+    def _make_key(self) -> tuple:
         dx, dy = (0.0, 0.0) if self.known_current is None else (float(v) for v in self.known_current)
         return (self.vehicle, self.sensor, len(self.row_names), self.tau, self.gamma, self.k_u, self.k_r, dx, dy,
                 self.delta_max, self.sampled_data_margin, self.sampled_data_scale, float(self.command_high[0]),
