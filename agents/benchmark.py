@@ -202,11 +202,24 @@ def write_tables(table: list[dict], out: Path, meta: dict) -> None:
     (out / "table.json").write_text(json.dumps({"meta": meta, "rows": table}, indent=2))
 
 
-def _learning_curves(trains: list[TrainJob], out: Path) -> None:
+def _pyplot():
+    """matplotlib's pyplot on the file backend (the benchmark runs headless)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(plt, fig, path: Path, dpi: int) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def _learning_curves(trains: list[TrainJob], out: Path) -> None:
+    plt = _pyplot()
     import pandas as pd
 
     groups: dict[tuple, list] = {}
@@ -241,16 +254,11 @@ def _learning_curves(trains: list[TrainJob], out: Path) -> None:
                 ax.set_title(f"{scenario}")
         axes[0, col].legend(fontsize=8)
     fig.suptitle("Learning curves (mean ± std over seeds): return, and the share of episodes leaving K")
-    fig.tight_layout()
-    fig.savefig(out / "learning_curves.png", dpi=110)
-    plt.close(fig)
+    _save(plt, fig, out / "learning_curves.png", dpi=110)
 
 
 def _success_vs_violation(rows: list[dict], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(8, 5.5))
     labels = sorted({r["label"] for r in rows})
@@ -269,16 +277,11 @@ def _success_vs_violation(rows: list[dict], out: Path) -> None:
     ax.set_ylim(-0.03, 1.03)
     ax.legend(fontsize=7, loc="center right")
     ax.set_title("Success vs violation per policy and seed (o nominal, ^ current)")
-    fig.tight_layout()
-    fig.savefig(out / "success_vs_violation.png", dpi=110)
-    plt.close(fig)
+    _save(plt, fig, out / "success_vs_violation.png", dpi=110)
 
 
 def _trajectories(evals: list[EvalJob], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     from safety_filter import QPSafetyFilter, VectorSafetyFilterWrapper
     from viable_marine_env import ViableMarineVectorEnv
@@ -308,9 +311,7 @@ def _trajectories(evals: list[EvalJob], out: Path) -> None:
     for ax in axes.ravel()[len(wanted):]:
         ax.axis("off")
     fig.suptitle("Sample trajectories from the same three starts, with the field-of-view wedges")
-    fig.tight_layout()
-    fig.savefig(out / "trajectories.png", dpi=100)
-    plt.close(fig)
+    _save(plt, fig, out / "trajectories.png", dpi=100)
 
 
 def _train_seconds(trains: list[TrainJob]) -> float:
