@@ -3,6 +3,8 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+
+from viable_marine_env import MeasurementError
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import viable_marine_env  # noqa: F401
@@ -30,6 +32,9 @@ def _compare_infos(info_vec, info_sync, where):
 @pytest.mark.parametrize("accelerate", ACCELERATIONS)
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize("num_envs, kwargs", [(6, {"horizon": 3.0}), (5, {"current": "random", "horizon": 4.0}),
+                                              (4, {"uncertainty": "realistic", "horizon": 3.0}),
+                                              (3, {"plant": "random", "measurement_error": MeasurementError(kind="bias"),
+                                                   "horizon": 2.0}),
                                                (1, {"horizon": 1.0}), (4, {"action_type": "thrust", "horizon": 2.0})])
 def test_vector_env_equals_n_single_envs(accelerate, mode, num_envs, kwargs):
     """Same seeds and actions: states to 1e-9, and the same rewards, flags and infos as SyncVectorEnv."""

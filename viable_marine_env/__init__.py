@@ -15,10 +15,11 @@ from gymnasium.envs.registration import register, registry
 from .env import ViableMarineEnv
 from .params import SensorParams, TaskParams, VehicleParams, ultimate_bound
 from .scenarios import SCENARIOS
+from .uncertainty import MeasurementError, ModelUncertainty
 from .vector_env import ViableMarineVectorEnv
 
 __all__ = ["ViableMarineEnv", "ViableMarineVectorEnv", "VehicleParams", "SensorParams", "TaskParams",
-           "ultimate_bound", "SCENARIOS"]
+           "ultimate_bound", "SCENARIOS", "ModelUncertainty", "MeasurementError"]
 __version__ = "0.1.0"
 
 if "rl_zoo3.exp_manager" in sys.modules:  # imported by rl_zoo3 (--gym-packages): our hyperparameters

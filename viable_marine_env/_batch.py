@@ -18,25 +18,38 @@ from .task import OBSERVATION_HIGH
 
 @lru_cache(maxsize=32)
 def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callable:
-    """Build ``batch(S, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out) -> None`` from compiled kernels.
+    """Build ``batch(S, AP, P, NV, EO, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out) -> None`` from compiled
+    kernels.
 
-    ``S`` (6, N) is stepped in place under the current ``(cx, cy)`` and observed under ``(cx_obs,
-    cy_obs)`` (the next period's); ``obs`` (N, 18) float32, ``cons`` (N, 5) and ``out`` (N, 6):
-    ``f_p, f_st, saturated, worst_c, goal_distance, in_goal`` are filled. Cached on the kernels (which
-    :meth:`EnvConfig.kernels` caches on the parameters): envs of one configuration share one compilation.
+    ``S`` (6, N) is stepped in place under the current ``(cx, cy)``, with the autopilot's state ``AP``
+    (4, N, in place), the plants ``P`` (13, N) and the velocity estimate's errors ``NV`` (3, N); it is
+    observed through the estimate ``S + EO`` (``EO`` (6, N): the errors of the next period; zeros without
+    error) under ``(cx_obs, cy_obs)`` (the next period's current). ``obs`` (N, 18) float32, ``cons`` (N, 5)
+    (of the true state) and ``out`` (N, 6): ``f_p, f_st, saturated, worst_c, goal_distance, in_goal``
+    (true state) are filled. Cached on the kernels (which :meth:`EnvConfig.kernels` caches on the
+    parameters): envs of one configuration share one compilation.
     """
     high = OBSERVATION_HIGH.copy()
 
-    def batch(S, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out):
+    def batch(S, AP, P, NV, EO, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out):
         n = S.shape[1]
         n_obs = high.shape[0]
         for i in range(n):
-            s, f_p, f_st, saturated, worst_c = step(S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i],
-                                                    a0[i], a1[i], cx[i], cy[i])
+            s, ap, f_p, f_st, saturated, worst_c = step(
+                S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i], a0[i], a1[i], cx[i], cy[i],
+                AP[0, i], AP[1, i], AP[2, i], AP[3, i], NV[0, i], NV[1, i], NV[2, i],
+                P[0, i], P[1, i], P[2, i], P[3, i], P[4, i], P[5, i], P[6, i], P[7, i], P[8, i], P[9, i], P[10, i],
+                P[11, i], P[12, i])
             for k in range(6):
                 S[k, i] = s[k]
+            for k in range(4):
+                AP[k, i] = ap[k]
             entries, c, max_c, goal_distance, in_goal = evaluate(s[0], s[1], s[2], s[3], s[4], s[5], cx_obs[i],
                                                                  cy_obs[i])
+            if EO[0, i] != 0.0 or EO[1, i] != 0.0 or EO[2, i] != 0.0 or EO[3, i] != 0.0 or EO[4, i] != 0.0 \
+                    or EO[5, i] != 0.0:  # the policy sees the estimate
+                entries = evaluate(s[0] + EO[0, i], s[1] + EO[1, i], s[2] + EO[2, i], s[3] + EO[3, i],
+                                   s[4] + EO[4, i], s[5] + EO[5, i], cx_obs[i], cy_obs[i])[0]
             for k in range(n_obs):
                 value = entries[k]
                 obs[i, k] = min(max(value, -high[k]), high[k])

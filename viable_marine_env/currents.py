@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CurrentModel", "NoCurrent", "ConstantCurrent", "GaussMarkovCurrent", "make_current"]
+__all__ = ["CurrentModel", "NoCurrent", "ConstantCurrent", "GaussMarkovCurrent", "make_current", "drifting_current"]
 
 
 class CurrentModel:
@@ -132,11 +132,20 @@ class GaussMarkovCurrent(CurrentModel):
         return speed_next, direction_next
 
 
+def drifting_current(delta_max: float = 0.05) -> GaussMarkovCurrent:
+    """The stress current of the Monte-Carlo campaigns and of ``uncertainty="realistic"``: speed ``delta_max``
+    throughout, a direction that starts anywhere (toward the wall too) and drifts (a random walk, 0.3
+    rad/sqrt(s))."""
+    return GaussMarkovCurrent(delta_max=delta_max, speed_range=(delta_max, delta_max), speed_sigma=0.0,
+                              direction_range=(0.0, 2 * math.pi), direction_sigma=0.3)
+
+
 def make_current(current, delta_max: float = 0.05) -> CurrentModel:
     """The model of the env's ``current`` argument.
 
     :param current: ``None`` (still water), ``(V_c, beta_c)`` (constant), ``"random"`` (a drifting
-        Gauss-Markov current bounded by ``delta_max``, in the paper's class of directions) or a
+        Gauss-Markov current bounded by ``delta_max``, in the paper's class of directions), ``"drifting"``
+        (:func:`drifting_current`: at ``delta_max``, any direction) or a
         :class:`CurrentModel`
     :param delta_max: bound of the current speed known to the filter [m/s]
     """
@@ -145,9 +154,13 @@ def make_current(current, delta_max: float = 0.05) -> CurrentModel:
     if isinstance(current, CurrentModel):
         model = current
     elif isinstance(current, str):
-        if current != "random":
-            raise ValueError(f"current={current!r} is not known: use None, (V_c, beta_c), 'random' or a CurrentModel")
-        model = GaussMarkovCurrent(delta_max=delta_max, speed_range=(0.0, delta_max))
+        if current == "random":
+            model = GaussMarkovCurrent(delta_max=delta_max, speed_range=(0.0, delta_max))
+        elif current == "drifting":
+            model = drifting_current(delta_max)
+        else:
+            raise ValueError(f"current={current!r} is not known: use None, (V_c, beta_c), 'random', 'drifting' "
+                             "or a CurrentModel")
     else:
         try:
             speed, direction = (float(v) for v in current)

@@ -18,62 +18,77 @@ import numpy as np
 from . import _ops
 from .params import VehicleParams
 
-__all__ = ["state_derivative", "rk4_step", "kinetic_energy", "current_velocity", "make_derivative", "make_rk4"]
+__all__ = ["state_derivative", "rk4_step", "kinetic_energy", "current_velocity", "make_derivative", "make_rk4",
+           "make_plant_derivative", "make_plant_rk4"]
 
 Derivative = Callable[..., tuple]
 
 
-def make_derivative(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Derivative:
-    """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy) -> (x', y', psi', u', v', r')``, eq. (27).
+def make_plant_derivative(ops=_ops.ARRAY, still_water: bool = False) -> Derivative:
+    """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)``,
+    eq. (27) with the vehicle's coefficients as arguments (a plant per vehicle in a batch).
 
     ``(cx, cy) = V_c (cos beta_c, sin beta_c)`` is the current's velocity in G. The Coriolis terms
     ``+m22 v r``, ``-m11 u r`` and ``(m11 - m22) u v`` exchange kinetic energy and create none.
     ``still_water=True`` builds eq. (13) (the current is ignored: two array additions fewer).
     """
     sincos = ops.sincos
-    m11, m22, m33 = params.m11, params.m22, params.m33
-    X_u, X_uu, Y_v, Y_vv, N_r, N_rr = params.X_u, params.X_uu, params.Y_v, params.Y_vv, params.N_r, params.N_rr
-    dm = m11 - m22
-    i11, i22, i33 = 1.0 / m11, 1.0 / m22, 1.0 / m33
 
-    def derivative(x, y, psi, u, v, r, tau_u, tau_r, cx, cy):
+    def derivative(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
         s, c = sincos(psi)
         return (
             u * c - v * s + cx,  # (27a)
             u * s + v * c + cy,  # (27b)
             r,  # (27c)
-            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) * i11,  # (27d)
-            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) * i22,  # (27e)
-            (dm * u * v + N_r * r + N_rr * abs(r) * r + tau_r) * i33,  # (27f)
+            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) / m11,  # (27d)
+            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) / m22,  # (27e)
+            ((m11 - m22) * u * v + N_r * r + N_rr * abs(r) * r + tau_r) / m33,  # (27f)
         )
 
-    def derivative_still_water(x, y, psi, u, v, r, tau_u, tau_r, cx, cy):
+    def derivative_still_water(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
+                               N_r, N_rr):
         s, c = sincos(psi)
         return (
             u * c - v * s,  # (13a)
             u * s + v * c,  # (13b)
             r,  # (13c)
-            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) * i11,  # (13d)
-            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) * i22,  # (13e)
-            (dm * u * v + N_r * r + N_rr * abs(r) * r + tau_r) * i33,  # (13f)
+            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) / m11,  # (13d)
+            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) / m22,  # (13e)
+            ((m11 - m22) * u * v + N_r * r + N_rr * abs(r) * r + tau_r) / m33,  # (13f)
         )
 
     return ops.jit(derivative_still_water if still_water else derivative)
 
 
-def make_rk4(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
-    """Build one classical RK4 step of length ``h`` of eq. (27) with ``tau`` and the current held."""
-    f = make_derivative(params, ops, still_water)
+def make_derivative(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Derivative:
+    """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy) -> (x', y', psi', u', v', r')``, eq. (27), for one
+    fixed vehicle (see :func:`make_plant_derivative`)."""
+    plant = make_plant_derivative(ops, still_water)
+    coefficients = tuple(float(getattr(params, name)) for name in
+                         ("m11", "m22", "m33", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr"))
+    m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr = coefficients
 
-    def rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h):
+    def derivative(x, y, psi, u, v, r, tau_u, tau_r, cx, cy):
+        return plant(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+
+    return ops.jit(derivative)
+
+
+def make_plant_rk4(ops=_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
+    """Build ``rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r,
+    N_rr)``: one classical RK4 step of length ``h`` of eq. (27), ``tau`` and the current held."""
+    f = make_plant_derivative(ops, still_water)
+
+    def rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
         h2 = 0.5 * h
-        ax, ay, ap, au, av, ar = f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy)
+        ax, ay, ap, au, av, ar = f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
+                                   N_r, N_rr)
         bx, by, bp, bu, bv, br = f(x + h2 * ax, y + h2 * ay, psi + h2 * ap, u + h2 * au, v + h2 * av, r + h2 * ar,
-                                   tau_u, tau_r, cx, cy)
+                                   tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
         cx_, cy_, cp, cu, cv, cr = f(x + h2 * bx, y + h2 * by, psi + h2 * bp, u + h2 * bu, v + h2 * bv,
-                                     r + h2 * br, tau_u, tau_r, cx, cy)
+                                     r + h2 * br, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
         dx, dy, dp, du, dv, dr = f(x + h * cx_, y + h * cy_, psi + h * cp, u + h * cu, v + h * cv, r + h * cr,
-                                   tau_u, tau_r, cx, cy)
+                                   tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
         h6 = h / 6.0
         return (
             x + h6 * (ax + 2.0 * (bx + cx_) + dx),
@@ -83,6 +98,20 @@ def make_rk4(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -
             v + h6 * (av + 2.0 * (bv + cv) + dv),
             r + h6 * (ar + 2.0 * (br + cr) + dr),
         )
+
+    return ops.jit(rk4)
+
+
+def make_rk4(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
+    """Build one classical RK4 step of length ``h`` of eq. (27) with ``tau`` and the current held, for one
+    fixed vehicle: ``rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h)``."""
+    rk4_plant = make_plant_rk4(ops, still_water)
+    m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr = (float(getattr(params, name)) for name in
+                                                      ("m11", "m22", "m33", "X_u", "X_uu", "Y_v", "Y_vv", "N_r",
+                                                       "N_rr"))
+
+    def rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h):
+        return rk4_plant(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
 
     return ops.jit(rk4)
 

@@ -15,7 +15,10 @@ from . import _ops
 from .currents import CurrentModel, make_current
 from .params import SensorParams, TaskParams, VehicleParams, ultimate_bound
 from .scenarios import get_scenario
-from .simulator import ACTION_TYPES, make_step_kernel
+from .simulator import ACTION_TYPES, AUTOPILOT_STATE_SIZE, make_step_kernel, sure_drag_fractions, tracking_error_bound
+from .autopilot import AUTOPILOTS, DEFAULT_TRACKING_GAINS
+from .uncertainty import (REALISTIC_MEASUREMENT_ERROR, REALISTIC_UNCERTAINTY, MeasurementError, ModelUncertainty,
+                          plant_vector)
 from .task import OBSERVATION_HIGH, OBSERVATION_NAMES, make_task_kernel
 from .viability import sample_viable_states, sample_viable_states_each, viability_constraints
 
@@ -42,7 +45,9 @@ class EnvConfig:
                  initial_y_max: float | None = None, check_substeps: bool = True,
                  action_out_of_range: str = "clip", progress_weight: float = 10.0, goal_bonus: float = 1.0,
                  time_penalty: float = 0.2, effort_weight: float = 0.1, violation_penalty: float = 10.0,
-                 heading_weight: float = 0.1):
+                 heading_weight: float = 0.1, plant=None, model_uncertainty: ModelUncertainty | None = None,
+                 measurement_error: MeasurementError | None = None, uncertainty: str | None = None,
+                 autopilot: str = "robust", tracking_gains: tuple[float, float] = DEFAULT_TRACKING_GAINS):
         def positive(name, value):
             if not (isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
                     and value > 0):
@@ -57,6 +62,43 @@ class EnvConfig:
 
         if not isinstance(vehicle, VehicleParams):
             raise ValueError(f"vehicle={vehicle!r} is not allowed: pass a VehicleParams")
+        if uncertainty is not None:  # a preset: fills what the caller left unset
+            if uncertainty != "realistic":
+                raise ValueError(f"uncertainty={uncertainty!r} is not known: use None or 'realistic'")
+            plant = "random" if plant is None else plant
+            model_uncertainty = REALISTIC_UNCERTAINTY if model_uncertainty is None else model_uncertainty
+            measurement_error = REALISTIC_MEASUREMENT_ERROR if measurement_error is None else measurement_error
+            current = "drifting" if current is None else current
+        if model_uncertainty is None:
+            model_uncertainty = ModelUncertainty() if isinstance(plant, str) else ModelUncertainty.none()
+        if not isinstance(model_uncertainty, ModelUncertainty):
+            raise ValueError(f"model_uncertainty={model_uncertainty!r} is not allowed: pass a ModelUncertainty")
+        if measurement_error is None:
+            measurement_error = MeasurementError.none()
+        if not isinstance(measurement_error, MeasurementError):
+            raise ValueError(f"measurement_error={measurement_error!r} is not allowed: pass a MeasurementError")
+        if plant is None:
+            plant = vehicle
+        if isinstance(plant, str):
+            if plant != "random":
+                raise ValueError(f"plant={plant!r} is not known: use None (the model), 'random' (drawn per episode "
+                                 "within model_uncertainty) or a VehicleParams")
+        elif not isinstance(plant, VehicleParams):
+            raise ValueError(f"plant={plant!r} is not allowed: plant must be a VehicleParams, 'random' or None")
+        if autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot={autopilot!r} is not known: choose one of {AUTOPILOTS}")
+        try:
+            tracking_gains = tuple(float(g) for g in tracking_gains)
+        except (TypeError, ValueError):
+            raise ValueError(f"tracking_gains={tracking_gains!r} is not allowed: a pair (K_u, K_r) > 0") from None
+        if len(tracking_gains) != 2 or not all(math.isfinite(g) and g > 0 for g in tracking_gains):
+            raise ValueError(f"tracking_gains={tracking_gains!r} is not allowed: a pair (K_u, K_r), both finite > 0 1/s")
+        self.plant = plant
+        self.model_uncertainty = model_uncertainty
+        self.measurement_error = measurement_error
+        self.autopilot = autopilot
+        self.tracking_gains = tracking_gains
+        self._plant_vector = None if plant == "random" else plant_vector(plant)
         if not isinstance(sensor, SensorParams):
             raise ValueError(f"sensor={sensor!r} is not allowed: pass a SensorParams")
         if not isinstance(task, TaskParams):
@@ -112,17 +154,39 @@ class EnvConfig:
 
     def kernels(self, ops):
         """The step and evaluation kernels of this configuration, built once per process (numba compiles)."""
+        sure_drag = sure_drag_fractions(self.model_uncertainty)
         key = (ops.name, self.vehicle, self.sensor, self.task, self.dt, self.substeps, self.action_type, self.u_max,
                self.r_max, self.k_u, self.k_r, self.check_substeps, self.current.delta_max == 0.0,
-               self.goal_tolerance, self.heading_weight)
+               self.goal_tolerance, self.heading_weight, self.autopilot, sure_drag, self.tracking_gains)
         if key not in _KERNELS:
             step = make_step_kernel(self.vehicle, self.sensor, dt=self.dt, substeps=self.substeps,
                                     action_type=self.action_type, u_max=self.u_max, r_max=self.r_max,
                                     k_u=self.k_u, k_r=self.k_r, check_substeps=self.check_substeps,
-                                    still_water=self.current.delta_max == 0.0, ops=ops)
+                                    still_water=self.current.delta_max == 0.0, autopilot=self.autopilot,
+                                    sure_drag=sure_drag, tracking_gains=self.tracking_gains, ops=ops)
             evaluate = make_task_kernel(self.sensor, self.task, self.goal_tolerance, self.heading_weight, ops)
             _KERNELS[key] = step, evaluate
         return _KERNELS[key]
+
+    def tracking_error_bound(self) -> tuple[float, float]:
+        """The robust autopilot's bound on ``|u - u_ref|``, ``|r - r_ref|`` over the declared uncertainty
+        (:func:`~viable_marine_env.simulator.tracking_error_bound`); the filter reads it."""
+        if self.autopilot != "robust":
+            raise ValueError(f"autopilot={self.autopilot!r} has no tracking-error bound: use autopilot='robust'")
+        return tracking_error_bound(self.vehicle, self.model_uncertainty, self.measurement_error, dt=self.dt,
+                                    substeps=self.substeps, k_u=self.k_u, k_r=self.k_r, u_max=self.u_max,
+                                    r_max=self.r_max, tracking_gains=self.tracking_gains)
+
+    def draw_plant(self, rng: np.random.Generator) -> np.ndarray:
+        """The plant of an episode (:func:`~viable_marine_env.uncertainty.plant_vector`): the fixed one, or
+        one drawn from ``model_uncertainty`` (``plant="random"``)."""
+        if self._plant_vector is not None:
+            return self._plant_vector
+        return plant_vector(self.model_uncertainty.sample(self.vehicle, rng))
+
+    def draw_errors(self, rng: np.random.Generator) -> np.ndarray | None:
+        """The estimate's errors of an episode, ``(max_episode_steps + 1, 6)``, or None without error."""
+        return self.measurement_error.path(rng, self.max_episode_steps, self.dt)
 
     def initial_state(self, rng: np.random.Generator, options: dict | None) -> np.ndarray:
         if options and options.get("state") is not None:
@@ -297,6 +361,22 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.array(self._s, dtype=np.float64)
 
     @property
+    def state_estimate(self) -> np.ndarray:
+        """The state estimate ``[x, y, psi, u_r, v_r, r]`` that the autopilot, the filter and the policy see
+        (the true state plus the declared measurement error; the true state without one)."""
+        if self._s is None:
+            raise RuntimeError("call reset() before reading the state")
+        return np.array(self._estimate(), dtype=np.float64)
+
+    @property
+    def plant(self) -> VehicleParams:
+        """The simulated vehicle of this episode (``vehicle`` is the model the controllers know)."""
+        if self._s is None:
+            raise RuntimeError("call reset() before reading the plant")
+        p = self._plant
+        return VehicleParams(*p[:11], thrust_efficiency=(p[11], p[12]))
+
+    @property
     def vehicle(self) -> VehicleParams:
         return self.config.vehicle
 
@@ -326,20 +406,26 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         speed, direction, noise = cfg.current.initial(self.np_random, cfg.max_episode_steps)
         self._current_speed, self._current_direction, self._current_noise = float(speed), float(direction), noise
         self._cx, self._cy = speed * math.cos(direction), speed * math.sin(direction)
+        self._plant = tuple(float(p) for p in cfg.draw_plant(self.np_random))
+        self._errors = cfg.draw_errors(self.np_random)
         self._s = tuple(float(v) for v in state)
         self._steps = 0
+        estimate = self._estimate()
+        self._ap = (estimate[3], estimate[5], 0.0, 0.0)  # the autopilot's reference starts at the estimate
         self._episode_cost = 0.0
         self._episode_violations = 0
         self._episode_saturated = 0
         self._time_to_goal = math.inf
         obs, cons, max_c, self._goal_distance, in_goal = self._evaluate(*self._s, self._cx, self._cy)
+        if self._errors is not None:
+            obs = self._evaluate(*estimate, self._cx, self._cy)[0]
         self._episode_max_c = max_c
         if in_goal:
             self._time_to_goal = 0.0
         self._trail.clear()
         self._trail.append(self._s[:3])
         info = {"constraints": np.array(cons), "max_constraint": max_c, "violation": max_c > VIOLATION_TOLERANCE,
-                "cost": 0.0, "success": bool(in_goal), "time": 0.0}
+                "cost": 0.0, "success": bool(in_goal), "time": 0.0, "state_estimate": np.array(estimate)}
         if self.render_mode == "human":
             self.render()
         return self._observation(obs), info
@@ -349,7 +435,9 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("call reset() before step()")
         cfg = self.config
         a0, a1, clipped = cfg.scale_action(action)
-        s, f_p, f_st, saturated, worst_c = self._step_kernel(*self._s, a0, a1, self._cx, self._cy)
+        errors = (0.0, 0.0, 0.0) if self._errors is None else tuple(self._errors[self._steps, 3:].tolist())
+        s, self._ap, f_p, f_st, saturated, worst_c = self._step_kernel(*self._s, a0, a1, self._cx, self._cy,
+                                                                       *self._ap, *errors, *self._plant)
         if not all(map(math.isfinite, s)):  # cannot happen with finite inputs; never return a NaN state
             raise FloatingPointError(f"the integration diverged from state {self._s} with action {action!r}")
         self._s = s
@@ -358,6 +446,9 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         if cfg.current.time_varying:  # the observation's velocity over ground sees the current from now on
             self._advance_current()
         obs, cons, max_c, goal_distance, in_goal = self._evaluate(*s, self._cx, self._cy)
+        estimate = self._estimate()
+        if self._errors is not None:  # the policy sees the estimate; K, cost and success are the true state's
+            obs = self._evaluate(*estimate, self._cx, self._cy)[0]
 
         violation = worst_c > VIOLATION_TOLERANCE
         cost = 1.0 if violation else 0.0
@@ -376,7 +467,7 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         info = {"constraints": np.array(cons), "max_constraint": worst_c, "violation": violation, "cost": cost,
                 "success": bool(in_goal), "saturated": bool(saturated), "thrust": np.array((f_p, f_st)),
                 "action_clipped": clipped, "current_speed": info_current[0],
-                "current_direction": info_current[1], "time": t}
+                "current_direction": info_current[1], "time": t, "state_estimate": np.array(estimate)}
         if terminated or truncated:
             info.update(episode_cost=self._episode_cost, episode_violations=self._episode_violations,
                         episode_max_constraint=self._episode_max_c, episode_success=bool(in_goal),
@@ -387,6 +478,13 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
             if self.render_mode == "human":
                 self.render()
         return self._observation(obs), reward, terminated, truncated, info
+
+    def _estimate(self) -> tuple[float, ...]:
+        """The state estimate of this control period: the true state plus the episode's error path."""
+        if self._errors is None:
+            return self._s
+        k = min(self._steps, len(self._errors) - 1)
+        return tuple(a + b for a, b in zip(self._s, self._errors[k].tolist()))
 
     def _advance_current(self) -> None:
         k = min(self._steps - 1, len(self._current_noise) - 1)

@@ -42,6 +42,9 @@ class VehicleParams:
     :param N_rr: quadratic yaw drag N_{r|r|} [kg m^2], <= 0
     :param l: lever arm of each thruster from the centre line [m], > 0
     :param f_max: thrust bound of each thruster [N], > 0
+    :param thrust_efficiency: force given per force commanded, port and starboard, each in (0, 1]
+        (1: the thrusters give what they are told; a plant may give less, see
+        :class:`~viable_marine_env.uncertainty.ModelUncertainty`)
     """
 
     m11: float = 1.94
@@ -55,9 +58,18 @@ class VehicleParams:
     N_rr: float = -0.45
     l: float = 0.1
     f_max: float = 4.0
+    thrust_efficiency: tuple[float, float] = (1.0, 1.0)
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "thrust_efficiency", tuple(float(e) for e in self.thrust_efficiency))
+        except (TypeError, ValueError):
+            raise ValueError(f"thrust_efficiency={self.thrust_efficiency!r} is not allowed: a pair "
+                             "(port, starboard)") from None
         _check_finite(self)
+        _check("thrust_efficiency", self.thrust_efficiency,
+               len(self.thrust_efficiency) == 2 and all(0.0 < e <= 1.0 for e in self.thrust_efficiency),
+               "a pair (port, starboard), each in (0, 1]")
         for name in ("m11", "m22", "m33", "l", "f_max"):
             value = getattr(self, name)
             _check(name, value, value > 0, "> 0")

@@ -17,7 +17,7 @@ import numpy as np
 from . import _ops
 from .params import VehicleParams
 
-__all__ = ["allocate_thrust", "saturate_thrust", "thrust_to_tau", "make_allocation"]
+__all__ = ["allocate_thrust", "saturate_thrust", "thrust_to_tau", "make_allocation", "make_plant_thrust"]
 
 
 def make_allocation(params: VehicleParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
@@ -38,6 +38,20 @@ def make_allocation(params: VehicleParams, ops=_ops.ARRAY) -> Callable[..., tupl
         return f_p, f_st, f_p + f_st, l * (f_p - f_st), saturated
 
     return ops.jit(allocate)
+
+
+def make_plant_thrust(ops=_ops.ARRAY) -> Callable[..., tuple]:
+    """Build ``thrust(F_p, F_st, l, f_max, e_p, e_st) -> (tau_u, tau_r)``: the generalised forces the plant's
+    thrusters give for the commanded forces, each clipped to the plant's ``f_max`` and scaled by its
+    efficiency (:class:`~viable_marine_env.uncertainty.ModelUncertainty`)."""
+    clip = ops.clip
+
+    def thrust(f_p, f_st, l, f_max, e_p, e_st):
+        g_p = e_p * clip(f_p, -f_max, f_max)
+        g_st = e_st * clip(f_st, -f_max, f_max)
+        return g_p + g_st, l * (g_p - g_st)
+
+    return ops.jit(thrust)
 
 
 def allocate_thrust(tau, params: VehicleParams = VehicleParams()) -> np.ndarray:

@@ -85,6 +85,10 @@ class ViableMarineVectorEnv(VectorEnv):
             self._batch_out = empty_outputs(n)
         self.accelerated = self._batch is not None
         self._S = np.zeros((6, n))
+        self._AP = np.zeros((4, n))  # the autopilot's state: u_ref, r_ref, integrals
+        self._P = np.repeat(cfg.draw_plant(None)[:, None], n, axis=1) if cfg.plant != "random" else np.zeros((13, n))
+        self._errors = None  # (N, steps + 1, 6) the estimate's errors of each sub-env's episode
+        self._zero_errors = np.zeros((6, n))
         self._rngs: list[np.random.Generator] | None = None
         self._steps = np.zeros(n, dtype=np.int64)
         self._goal_distance = np.zeros(n)
@@ -106,6 +110,17 @@ class ViableMarineVectorEnv(VectorEnv):
     def state(self) -> np.ndarray:
         """The true states ``(N, 6)`` (a copy)."""
         return self._S.T.copy()
+
+    @property
+    def state_estimate(self) -> np.ndarray:
+        """The state estimates ``(N, 6)`` the autopilot, the filter and the policy see (see the single env)."""
+        return (self._S + self._error_at(self._steps)).T.copy()
+
+    def _error_at(self, steps: np.ndarray) -> np.ndarray:
+        if self._errors is None:
+            return self._zero_errors
+        k = np.minimum(steps, self._errors.shape[1] - 1)
+        return self._errors[np.arange(self.num_envs), k].T
 
     @property
     def autoreset_envs(self) -> np.ndarray:
@@ -148,6 +163,8 @@ class ViableMarineVectorEnv(VectorEnv):
         self._reset_envs(np.flatnonzero(mask), states)
         self._prev_done[mask] = False
         obs, cons, max_c, _, in_goal = self._evaluate(*self._S, self._cx, self._cy)
+        if self._errors is not None:
+            obs = self._evaluate(*(self._S + self._error_at(self._steps)), self._cx, self._cy)[0]
         return self._observation(obs), self._reset_info(np.stack(cons, axis=1), max_c, in_goal, mask)
 
     def _reset_envs(self, indices: np.ndarray, states: np.ndarray | None = None) -> None:
@@ -158,11 +175,23 @@ class ViableMarineVectorEnv(VectorEnv):
             self._noise = np.zeros((self.num_envs, cfg.max_episode_steps, 2))
         rngs = [self._rngs[i] for i in indices]
         self._S[:, indices] = cfg.initial_states(rngs, None if states is None else states[indices]).T
+        random_plant = cfg.plant == "random"
         for i, rng in zip(indices, rngs):  # only the sub-envs that start an episode: rare next to the steps
             self._speed[i], self._direction[i], noise = cfg.current.initial(rng, cfg.max_episode_steps)
             if varying:
                 self._noise[i] = noise
+            if random_plant:  # the same draws, in the same order, as the single env's reset
+                self._P[:, i] = cfg.draw_plant(rng)
+            errors = cfg.draw_errors(rng)
+            if errors is not None:
+                if self._errors is None:
+                    self._errors = np.zeros((self.num_envs,) + errors.shape)
+                self._errors[i] = errors
         if len(indices):
+            self._steps[indices] = 0
+            estimate = self._S[:, indices] + self._error_at(self._steps)[:, indices]
+            self._AP[:, indices] = 0.0
+            self._AP[0, indices], self._AP[1, indices] = estimate[3], estimate[5]
             self._update_current_velocity()
             idx = indices
             self._steps[idx] = 0
@@ -173,6 +202,15 @@ class ViableMarineVectorEnv(VectorEnv):
             self._goal_distance[idx] = goal_distance
             self._episode_max_c[idx] = max_c
             self._time_to_goal[idx] = np.where(in_goal, 0.0, math.inf)
+
+    def _evaluate_restarted(self, idx: np.ndarray):
+        """Observation entries (of the estimate), constraints, worst constraint and goal flag (of the true
+        state) of the sub-envs ``idx`` that have just been reset."""
+        entries, cons, max_c, _, in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+        if self._errors is not None:
+            estimate = self._S[:, idx] + self._error_at(self._steps)[:, idx]
+            entries = self._evaluate(*estimate, self._cx_at(idx), self._cy_at(idx))[0]
+        return entries, cons, max_c, in_goal
 
     def _cx_at(self, idx):
         return self._cx if np.isscalar(self._cx) else self._cx[idx]
@@ -218,7 +256,10 @@ class ViableMarineVectorEnv(VectorEnv):
             self._speed, self._direction = cfg.current.advance(self._speed, self._direction,
                                                                self._noise[np.arange(n), k], cfg.dt)
             self._update_current_velocity()
-        obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1, *step_current)
+        velocity_errors = self._error_at(self._steps)[3:]
+        obs_errors = self._error_at(self._steps + 1)
+        obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1, *step_current,
+                                                                                          velocity_errors, obs_errors)
         self._steps += 1
 
         violation = worst_c > VIOLATION_TOLERANCE
@@ -237,7 +278,7 @@ class ViableMarineVectorEnv(VectorEnv):
         info = {"constraints": cons, "max_constraint": worst_c, "violation": violation, "cost": cost,
                 "success": in_goal, "saturated": saturated, "thrust": np.stack([f_p, f_st], 1),
                 "action_clipped": clipped, "current_speed": info_speed, "current_direction": info_direction,
-                "time": t.astype(np.float64)}
+                "time": t.astype(np.float64), "state_estimate": (self._S + obs_errors).T.copy()}
         for key in list(info):
             info[f"_{key}"] = np.ones(n, dtype=bool)
         episode = {"episode_cost": self._episode_cost.copy(), "episode_violations": self._episode_violations.copy(),
@@ -256,7 +297,7 @@ class ViableMarineVectorEnv(VectorEnv):
                 final_obs[i] = obs[i].copy()
             idx = np.flatnonzero(ended)
             self._reset_envs(idx)
-            r_obs, r_cons, r_max_c, _, r_in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+            r_obs, r_cons, r_max_c, r_in_goal = self._evaluate_restarted(idx)
             obs[idx] = self._observation(r_obs)
             info = self._merge_reset_info(info, idx, np.stack(r_cons, axis=1), r_max_c, r_in_goal)
             info["final_obs"], info["_final_obs"] = final_obs, ended.copy()
@@ -268,7 +309,7 @@ class ViableMarineVectorEnv(VectorEnv):
         if autoreset.any():  # NEXT_STEP: these envs were done; this call starts their new episode
             idx = np.flatnonzero(autoreset)
             self._reset_envs(idx)
-            r_obs, r_cons, r_max_c, _, r_in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+            r_obs, r_cons, r_max_c, r_in_goal = self._evaluate_restarted(idx)
             obs[idx] = self._observation(r_obs)
             reward[idx] = 0.0
             terminated[idx] = False
@@ -281,19 +322,25 @@ class ViableMarineVectorEnv(VectorEnv):
 
     # -- helpers -------------------------------------------------------------------------------------------------
 
-    def _simulate(self, a0: np.ndarray, a1: np.ndarray, cx, cy):
-        """One control period of every sub-env under the current ``(cx, cy)``, observed under the
-        current of the next period: the compiled loop, or the kernels on numpy arrays."""
+    def _simulate(self, a0: np.ndarray, a1: np.ndarray, cx, cy, velocity_errors, obs_errors):
+        """One control period of every sub-env under the current ``(cx, cy)``, observed through the estimate
+        under the current of the next period: the compiled loop, or the kernels on numpy arrays."""
         n = self.num_envs
         if self._batch is not None:
             obs, cons, out = self._batch_out
             as_n = lambda v: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,))  # noqa: E731
-            self._batch(self._S, a0, a1, as_n(cx), as_n(cy), as_n(self._cx), as_n(self._cy), obs, cons, out)
+            self._batch(self._S, self._AP, self._P, np.ascontiguousarray(velocity_errors),
+                        np.ascontiguousarray(obs_errors), a0, a1, as_n(cx), as_n(cy), as_n(self._cx), as_n(self._cy),
+                        obs, cons, out)
             return (obs.copy(), cons.copy(), out[:, 3].copy(), out[:, 0].copy(), out[:, 1].copy(), out[:, 2] > 0.5,
                     out[:, 4].copy(), out[:, 5] > 0.5)
-        S, f_p, f_st, saturated, worst_c = self._step_kernel(*self._S, a0, a1, cx, cy)
+        S, AP, f_p, f_st, saturated, worst_c = self._step_kernel(*self._S, a0, a1, cx, cy, *self._AP,
+                                                                 *velocity_errors, *self._P)
         self._S = np.stack(S)
+        self._AP = np.stack([np.broadcast_to(v, (n,)) for v in AP]).astype(np.float64)
         entries, cons, _, goal_distance, in_goal = self._evaluate(*S, self._cx, self._cy)
+        if self._errors is not None:
+            entries = self._evaluate(*(self._S + obs_errors), self._cx, self._cy)[0]
         saturated = np.broadcast_to(saturated, (n,)).copy()
         f_p, f_st = np.broadcast_to(f_p, (n,)).astype(np.float64), np.broadcast_to(f_st, (n,)).astype(np.float64)
         return (self._observation(entries), np.stack(cons, axis=1), worst_c, f_p, f_st, saturated, goal_distance,
@@ -309,7 +356,7 @@ class ViableMarineVectorEnv(VectorEnv):
         m = mask.copy()
         info = {"constraints": np.where(m[:, None], cons, 0.0), "max_constraint": np.where(m, max_c, 0.0),
                 "violation": m & (max_c > VIOLATION_TOLERANCE), "cost": np.zeros(n), "success": m & in_goal,
-                "time": np.zeros(n)}
+                "time": np.zeros(n), "state_estimate": np.where(m[:, None], self.state_estimate, 0.0)}
         for key in list(info):
             info[f"_{key}"] = m.copy()
         return info
@@ -322,6 +369,7 @@ class ViableMarineVectorEnv(VectorEnv):
         info["cost"][idx] = 0.0
         info["success"][idx] = in_goal
         info["time"][idx] = 0.0
+        info["state_estimate"][idx] = self.state_estimate[idx]
         for key in _STEP_KEYS:
             info[key][idx] = 0
             info[f"_{key}"][idx] = False
