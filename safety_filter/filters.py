@@ -112,6 +112,8 @@ class QPSafetyFilter:
                  delta_max: float | None = None, sampled_data_margin: float | None = None,
                  sampled_data_scale: float | None = None, lag: bool = True,
                  lag_time_constant: float | None = None, include_domain: bool = True, backup: str = "relaxed",
+                 model_uncertainty="auto", measurement_error="auto", tracking_error="auto",
+                 domain_margin: float | None = None, measurement_tightening: str = "barrier",
                  **solver_options: Any) -> "QPSafetyFilter":
         """The filter for a ``ViableMarine-v0`` env (or its vector env), from its parameters.
 
@@ -125,6 +127,17 @@ class QPSafetyFilter:
             :func:`default_sampled_data_margin`
         :param lag: write the rows on the autopilot's first-order tracking (a second-order CBF);
             ``False``: the plain first-order rows on the command, as in the paper
+        :param model_uncertainty: ``"auto"`` (the env's declared
+            :class:`~viable_marine_env.ModelUncertainty`), None (none) or a ``ModelUncertainty``
+        :param measurement_error: ``"auto"`` (the env's declared
+            :class:`~viable_marine_env.MeasurementError`), None (exact state) or a ``MeasurementError``
+        :param tracking_error: ``"auto"`` (the bound of the env's robust autopilot over the declared sets,
+            :meth:`~viable_marine_env.env.EnvConfig.tracking_error_bound`), or ``(E_u, E_r)``
+        :param domain_margin: how far the rows keep the true heading from the domain edge [rad]; None:
+            twice the heading error + 0.01 (see :class:`~safety_filter.model.MarineConstraintModel`)
+
+        The filter is robust to what the env *declares*: the current bound, the model uncertainty and the
+        measurement error; feed it the estimate (``env.unwrapped.state_estimate``, as the wrappers do).
         """
         cfg = env.unwrapped.config
         if cfg.action_type != "velocity":
@@ -133,6 +146,17 @@ class QPSafetyFilter:
             current = None if cfg.current.delta_max == 0.0 else "robust"
         if delta_max is None:
             delta_max = cfg.delta_max
+        if model_uncertainty == "auto":
+            model_uncertainty = cfg.model_uncertainty
+        if measurement_error == "auto":
+            measurement_error = cfg.measurement_error
+        if isinstance(tracking_error, str):
+            if tracking_error != "auto":
+                raise ValueError(f"tracking_error={tracking_error!r} is not known: use 'auto' or (E_u, E_r)")
+            tracking_error = cfg.tracking_error_bound() if cfg.autopilot == "robust" and lag else (0.0, 0.0)
+            if cfg.autopilot != "robust" and not (cfg.model_uncertainty.is_zero and cfg.measurement_error.is_zero):
+                raise ValueError("a filter robust to model or measurement error needs the env's robust autopilot "
+                                 "(autopilot='robust'), whose tracking-error bound it uses")
         default_margin, default_scale = default_sampled_data_margin(cfg.dt)
         sampled_data_margin = default_margin if sampled_data_margin is None else sampled_data_margin
         sampled_data_scale = default_scale if sampled_data_scale is None else sampled_data_scale
@@ -140,7 +164,9 @@ class QPSafetyFilter:
             cfg.vehicle, cfg.sensor, u_max=cfg.u_max, r_max=cfg.r_max, gamma=gamma, k_u=cfg.k_u, k_r=cfg.k_r,
             lag_time_constant=(lag_time_constant if lag else 0.0), current=current, delta_max=delta_max,
             sampled_data_margin=sampled_data_margin, sampled_data_scale=sampled_data_scale,
-            include_domain=include_domain, task=cfg.task)
+            include_domain=include_domain, task=cfg.task, model_uncertainty=model_uncertainty,
+            measurement_error=measurement_error, tracking_error=tracking_error, domain_margin=domain_margin,
+            measurement_tightening=measurement_tightening)
         return cls(model, solver=solver, weights=weights, backup=backup, **solver_options)
 
     def filter(self, state, command) -> tuple[np.ndarray, dict[str, Any]]:

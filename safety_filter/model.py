@@ -38,7 +38,9 @@ from viable_marine_env import _ops
 from viable_marine_env.control import viable_command
 from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
-from viable_marine_env.viability import CONSTRAINT_NAMES, constraint_derivatives, make_derivative_kernel
+from viable_marine_env.uncertainty import MeasurementError, ModelUncertainty
+from viable_marine_env.viability import (CONSTRAINT_NAMES, constraint_derivatives, make_bounded_derivative_kernel,
+                                         make_derivative_kernel)
 
 __all__ = ["Rows", "ConstraintModel", "MarineConstraintModel"]
 
@@ -105,7 +107,10 @@ class MarineConstraintModel:
                  k_r: float = TaskParams.k_r,
                  lag_time_constant: float | None = None, current=None, delta_max: float = 0.0,
                  sampled_data_margin: float = 0.0, sampled_data_scale: float = 0.0, include_domain: bool = True,
-                 task: TaskParams = TaskParams()):
+                 task: TaskParams = TaskParams(), model_uncertainty: ModelUncertainty | None = None,
+                 measurement_error: MeasurementError | None = None,
+                 tracking_error: tuple[float, float] = (0.0, 0.0), domain_margin: float | None = None,
+                 measurement_tightening: str = "barrier", constraint_form: str | None = None):
         for name, value in (("u_max", u_max), ("r_max", r_max), ("gamma", gamma), ("k_u", k_u), ("k_r", k_r)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r} is not allowed: {name} must be finite and > 0")
@@ -136,6 +141,43 @@ class MarineConstraintModel:
             if not (np.isfinite(speed) and speed >= 0 and np.isfinite(direction)):
                 raise ValueError(f"current={current!r} is not allowed: (V_c >= 0, beta_c) finite")
             self.known_current = np.array([speed * np.cos(direction), speed * np.sin(direction)])
+        self.model_uncertainty = ModelUncertainty.none() if model_uncertainty is None else model_uncertainty
+        if not isinstance(self.model_uncertainty, ModelUncertainty):
+            raise ValueError(f"model_uncertainty={model_uncertainty!r} is not allowed: pass a ModelUncertainty")
+        self.measurement_error = MeasurementError.none() if measurement_error is None else measurement_error
+        if not isinstance(self.measurement_error, MeasurementError):
+            raise ValueError(f"measurement_error={measurement_error!r} is not allowed: pass a MeasurementError")
+        try:
+            E_u, E_r = (float(e) for e in tracking_error)
+        except (TypeError, ValueError):
+            raise ValueError(f"tracking_error={tracking_error!r} is not allowed: a pair (E_u, E_r) >= 0") from None
+        if not (np.isfinite(E_u) and np.isfinite(E_r) and E_u >= 0 and E_r >= 0):
+            raise ValueError(f"tracking_error={tracking_error!r} is not allowed: a pair (E_u, E_r), finite, >= 0")
+        if (E_u or E_r) and self.tau == 0.0:
+            raise ValueError("tracking_error needs the lag-aware rows (lag_time_constant > 0)")
+        self.tracking_error = (E_u, E_r)
+        # the estimate may be off by the measurement error, and the reference velocities the rows are written
+        # on by the tracking error too: the rows hold over that box around the estimate
+        radii = self.measurement_error.bounds.copy()
+        if not self.measurement_error.bounded:  # "gaussian": a stress mode; 2 sigma covers 95% per component
+            radii *= 2.0
+        radii[3] += E_u
+        radii[5] += E_r
+        self.state_radii = radii
+        if domain_margin is None:
+            domain_margin = 0.0
+        if not (np.isfinite(domain_margin) and 0.0 <= domain_margin < sensor.psi_max):
+            raise ValueError(f"domain_margin={domain_margin!r} is not allowed: it must be in [0, psi_max = "
+                             f"{sensor.psi_max:.4f}) rad")
+        self.domain_margin = float(domain_margin)
+        if measurement_tightening not in ("barrier", "row"):
+            raise ValueError(f"measurement_tightening={measurement_tightening!r} is not known: use 'barrier' or 'row'")
+        self.measurement_tightening = measurement_tightening
+        if constraint_form is None:  # the bounded forms where the state is estimated (no pole to cross)
+            constraint_form = "bounded" if np.any(radii > 0) else "paper"
+        if constraint_form not in ("paper", "bounded"):
+            raise ValueError(f"constraint_form={constraint_form!r} is not known: use 'paper' or 'bounded'")
+        self.constraint_form = constraint_form
         self.row_names = CONSTRAINT_NAMES if self.include_domain else CONSTRAINT_NAMES[:4]
         self.command_low = np.array([-u_max, -r_max])
         self.command_high = np.array([u_max, r_max])
@@ -156,6 +198,12 @@ class MarineConstraintModel:
         kernel = self.compiled_rows() if accelerate in (None, True) else None
         if accelerate and kernel is None:
             raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
+        if s.ndim != 2 or s.shape[1] != 6:
+            raise ValueError(f"states must have shape (N, 6) [x, y, psi, u_r, v_r, r], got {s.shape}")
+        if kernel is None and self.robust:
+            kernel = self.compiled_rows()
+            if kernel is None:
+                raise ValueError("the robust rows (model or measurement error) need numba: pip install numba")
         if kernel is not None:
             n = len(s)
             A, b, c, h = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
@@ -164,8 +212,8 @@ class MarineConstraintModel:
         row, sway = _make_row_kernel(*self._kernel_key(), ops=_ops.ARRAY)
         c, G, h_xpsi, h_psipsi = (part[:, :J] for part in constraint_derivatives(s[:, :3], self.sensor))
         psi, u, v, r = s[:, 2], s[:, 3:4], s[:, 4:5], s[:, 5:6]
-        A_u, A_r, b, h = row(c, G[..., 0], G[..., 1], G[..., 2], h_xpsi, h_psipsi, np.cos(psi)[:, None],
-                             np.sin(psi)[:, None], u, v, r, sway(u, v, r))
+        A_u, A_r, b, h = row(c, G[..., 0], G[..., 1], G[..., 2], h_xpsi, 0.0, h_psipsi, np.cos(psi)[:, None],
+                             np.sin(psi)[:, None], u, v, r, *sway(u, v, r))
         return Rows(np.stack([A_u, A_r], axis=-1), b, c, h)
 
     def compiled_rows(self):
@@ -180,7 +228,15 @@ class MarineConstraintModel:
         dx, dy = (0.0, 0.0) if self.known_current is None else (float(v) for v in self.known_current)
         return (self.vehicle, self.sensor, len(self.row_names), self.tau, self.gamma, self.k_u, self.k_r, dx, dy,
                 self.delta_max, self.sampled_data_margin, self.sampled_data_scale, float(self.command_high[0]),
-                float(self.command_high[1]))
+                float(self.command_high[1]), self.model_uncertainty, self.tracking_error,
+                tuple(float(v) for v in self.state_radii), self.domain_margin, self.measurement_tightening,
+                self.constraint_form)
+
+    @property
+    def robust(self) -> bool:
+        """Whether the rows allow for model or measurement error (then they need the compiled loop)."""
+        return bool(np.any(self.state_radii > 0) or not self.model_uncertainty.is_zero or self.domain_margin > 0
+                    or self.constraint_form != "paper")
 
     def backup_command(self, states: np.ndarray, rows: Rows) -> np.ndarray:
         """The paper's viable law of the most critical row (the largest barrier value), Section 5.3:
@@ -192,23 +248,49 @@ class MarineConstraintModel:
         return np.clip(np.stack([u, r], axis=-1), self.command_low, self.command_high)
 
 
+def _sway_interval(vehicle: VehicleParams, uncertainty: ModelUncertainty):
+    """Bounds of the plants' ``m11 / m22`` and ``Y / m22`` ratios of (27e) over the declared set."""
+    ranges = uncertainty.ranges(vehicle)
+    (m11_lo, m11_hi), (m22_lo, m22_hi) = ranges["m11"], ranges["m22"]
+    ratio = (m11_lo / m22_hi, m11_hi / m22_lo)
+    # Y_v, Y_vv <= 0: Y / m22 is most negative at the largest |Y| and the smallest m22
+    y_v = (ranges["Y_v"][0] / m22_lo, ranges["Y_v"][1] / m22_hi)
+    y_vv = (ranges["Y_vv"][0] / m22_lo, ranges["Y_vv"][1] / m22_hi)
+    return ratio, y_v, y_vv
+
+
 def _make_row_kernel(vehicle: VehicleParams, sensor: SensorParams, J: int, tau: float, gamma: float, k_u: float,
                      k_r: float, dx: float, dy: float, delta_max: float, sampled_data_margin: float,
-                     sampled_data_scale: float, u_max: float, r_max: float, ops):
-    """``row(c, G_x, G_y, g_r, h_xpsi, h_psipsi, cos, sin, u, v, r, v_dot) -> (A_u, A_r, b, h)``, the row of one
-    constraint (floats, or arrays that broadcast), and ``sway(u, v, r) -> v_r'`` of (27e).
+                     sampled_data_scale: float, u_max: float, r_max: float, uncertainty: ModelUncertainty,
+                     tracking_error: tuple[float, float], state_radii: tuple, domain_margin: float,
+                     measurement_tightening: str, constraint_form: str, ops):
+    """``row(c, G_x, G_y, g_r, h_xpsi, h_psipsi, cos, sin, u, v, r, v_dot, v_dot_rad) -> (A_u, A_r, b, h)``, the
+    row of one constraint (floats, or arrays that broadcast), and ``sway(u, v, r) -> (v_r', radius)``: (27e)
+    at the middle of the declared plants and its half-range over them.
 
     ``(dx, dy)`` is a known current (zero otherwise) and ``delta_max`` the bound of an unknown one (zero
     for a known one), so one formula covers still water, a known and an unknown current.
+    ``tracking_error = (E_u, E_r)`` bounds ``|u - u_ref|``, ``|r - r_ref|``: the rows are written on the
+    autopilot's reference velocities (which follow the first-order model exactly) and allow for the true
+    ones being off by that much (see :class:`MarineConstraintModel`).
     """
     hypot, maximum = ops.hypot, ops.maximum
-    derivative = make_derivative(vehicle, ops, still_water=True)
     plain = tau == 0.0
+    E_u, E_r = tracking_error
+    tracked = E_u > 0.0 or E_r > 0.0
+    (q_lo, q_hi), (yv_lo, yv_hi), (yvv_lo, yvv_hi) = _sway_interval(vehicle, uncertainty)
 
     def sway(u, v, r):
-        return derivative(0.0, 0.0, 0.0, u, v, r, 0.0, 0.0, 0.0, 0.0)[4]
+        # (27e) over the plants: -(m11/m22) u r + (Y_v/m22) v + (Y_vv/m22) |v| v, each term an interval
+        ur, av = u * r, abs(v) * v
+        t1_a, t1_b = -q_lo * ur, -q_hi * ur
+        t2_a, t2_b = yv_lo * v, yv_hi * v
+        t3_a, t3_b = yvv_lo * av, yvv_hi * av
+        hi = maximum(t1_a, t1_b) + maximum(t2_a, t2_b) + maximum(t3_a, t3_b)
+        lo = -(maximum(-t1_a, -t1_b) + maximum(-t2_a, -t2_b) + maximum(-t3_a, -t3_b))
+        return 0.5 * (lo + hi), 0.5 * (hi - lo)
 
-    def row(c, G_x, G_y, g_r, h_xpsi, h_psipsi, cos, sin, u, v, r, v_dot):
+    def row(c, G_x, G_y, g_r, h_xpsi, h_ypsi, h_psipsi, cos, sin, u, v, r, v_dot, v_dot_rad):
         g_u = G_x * cos + G_y * sin  # gradient along the body axes
         g_v = -G_x * sin + G_y * cos
         c_dot0 = g_u * u + g_v * v + g_r * r  # grad c . eta_dot without the current
@@ -221,17 +303,36 @@ def _make_row_kernel(vehicle: VehicleParams, sensor: SensorParams, J: int, tau: 
             h = c
         else:  # h = c + tau c', h' <= -gamma h, with the autopilot's first-order tracking
             q_x = u * cos - v * sin  # velocity through the water in G
-            Hq_x = h_xpsi * r  # (H q)_x; (H q)_y = 0
-            qHq = 2.0 * h_xpsi * q_x * r + h_psipsi * r * r
+            q_y = u * sin + v * cos
+            Hq_x = h_xpsi * r  # (H q)_x, (H q)_y: the xy-block of H is zero (c affine in x and in y)
+            Hq_y = h_ypsi * r
+            Hq_psi = h_xpsi * q_x + h_ypsi * q_y + h_psipsi * r
+            qHq = 2.0 * (h_xpsi * q_x + h_ypsi * q_y) * r + h_psipsi * r * r
             # grad c . q' with q' = R (u' - r v, v' + r u, r') and the autopilot's u', r' (command terms apart)
             gq = g_u * (-k_u * u - r * v) + g_v * (v_dot + r * u) + g_r * (-k_r * r)
-            n_x = G_x / maximum(g_norm, 1e-12)  # G_x = 0 where g_norm = 0 (the domain row)
+            n_x = G_x / maximum(g_norm, 1e-12)  # G = 0 where g_norm = 0 (the domain row)
+            n_y = G_y / maximum(g_norm, 1e-12)
             # 2 delta . (H q)_xy for a known current (delta^T H_xy,xy delta is zero); for an unknown one the
             # worst cases of delta . (H q)_xy and of tau delta_max d||grad_xy c||/dt
-            cur_h = 2.0 * Hq_x * dx + delta_max * (abs(Hq_x) + n_x * Hq_x)
+            cur_h = 2.0 * (Hq_x * dx + Hq_y * dy) + delta_max * (hypot(Hq_x, Hq_y) + n_x * Hq_x + n_y * Hq_y)
             h = c + tau * (c_dot0 + cur_c)
             A_u, A_r = tau * (g_u * k_u), tau * (g_r * k_r)
-            drift = c_dot0 + cur_c + tau * (qHq + gq + cur_h)
+            # the plants' sway acceleration (27e) by its worst case
+            drift = c_dot0 + cur_c + tau * (qHq + gq + cur_h + abs(g_v) * v_dot_rad)
+            if tracked:
+                # the true velocities are within (E_u, E_r) of the reference ones: c' <= c'_ref + M, M =
+                # |g_u| E_u + |g_r| E_r, so the barrier is h = c + tau (c'_ref + M); its derivative gains M
+                # (c' - c'_ref), the mismatch of eta' in the Hessian terms and of psi' in the rotation,
+                # and tau |M'| (|g_u|', |g_r|' along the motion)
+                M = abs(g_u) * E_u + abs(g_r) * E_r
+                psi_rate = abs(r) + E_r
+                g_u_rate = (abs(h_xpsi * cos + h_ypsi * sin) + abs(g_v)) * psi_rate
+                g_r_rate = (abs(h_xpsi) * (abs(q_x) + E_u + delta_max + abs(dx))
+                            + abs(h_ypsi) * (abs(q_y) + E_u + delta_max + abs(dy)) + abs(h_psipsi) * psi_rate)
+                mismatch = (E_u * abs(cos * Hq_x + sin * Hq_y) + E_r * abs(Hq_psi)
+                            + E_r * (abs(g_u * v) + abs(g_v * u)) + g_u_rate * E_u + g_r_rate * E_r)
+                h = h + tau * M
+                drift = drift + M + tau * mismatch
         b = -gamma * h - drift - sampled_data_margin - sampled_data_scale * hypot(A_u * u_max, A_r * r_max)
         return A_u, A_r, b, h
 
@@ -240,25 +341,105 @@ def _make_row_kernel(vehicle: VehicleParams, sensor: SensorParams, J: int, tau: 
 
 @lru_cache(maxsize=32)
 def _compiled_rows(key: tuple):
-    """The numba-compiled loop of :meth:`MarineConstraintModel.rows` over the states, or None without numba."""
+    """The numba-compiled loop of :meth:`MarineConstraintModel.rows` over the states, or None without numba.
+
+    With a measurement or tracking error (``state_radii > 0``) every row is tightened by how much it can
+    change over the box of states around the estimate: for each component ``k`` of the state, the row is
+    evaluated at ``s +- radius_k e_k`` and the worst growth of ``A w - b`` over the command box, ``|dA_u|
+    u_max + |dA_r| r_max - db``, is added up over the components (first order in the radii, with the
+    curvature along each axis; the Monte-Carlo campaigns check the rest). The perturbed headings are kept
+    inside the domain, where the true heading is. The domain row's value is raised by ``domain_margin``'s
+    worth (see :class:`MarineConstraintModel`).
+    """
     ops = _ops.compiled_scalar_ops()
     if ops is None:
         return None
     vehicle, sensor, J = key[0], key[1], key[2]
-    row, sway = _make_row_kernel(*key, ops=ops)
-    derivatives = make_derivative_kernel(sensor, ops)
+    u_max, r_max = key[12], key[13]
+    radii = np.array(key[16], dtype=np.float64)
+    domain_margin = key[17]
+    whole_row = key[18] == "row"
+    gamma = key[4]
+    # with the barrier tightening the tracking error enters through the box of reference velocities around
+    # the estimate (state_radii): that shifts each barrier by ~tau (|g_u| E_u + |g_r| E_r), the inflation of
+    # the safe set an input-to-state-safe barrier shows under a disturbance of that size (Kolathaya & Ames,
+    # L-CSS 2019), compensated; the whole-row tightening bounds the derivative terms pointwise instead
+    row_key = key if key[18] == "row" else key[:15] + ((0.0, 0.0),) + key[16:]
+    row, sway = _make_row_kernel(*row_key, ops=ops)
+    bounded = key[19] == "bounded"
+    if bounded:
+        derivatives = make_bounded_derivative_kernel(sensor, ops)
+    else:
+        paper = make_derivative_kernel(sensor, ops)
+
+        def derivatives(x, y, psi):  # the paper's forms: affine in y with a constant coefficient
+            c, d = paper(x, y, psi)
+            return c, ((d[0][0], d[0][1], d[0][2], d[0][3], 0.0, d[0][4]), (d[1][0], d[1][1], d[1][2], d[1][3], 0.0,
+                                                                              d[1][4]),
+                       (d[2][0], d[2][1], d[2][2], d[2][3], 0.0, d[2][4]), (d[3][0], d[3][1], d[3][2], d[3][3], 0.0,
+                                                                            d[3][4]),
+                       (d[4][0], d[4][1], d[4][2], d[4][3], 0.0, d[4][4]))
+
+        derivatives = ops.jit(derivatives)
     sincos = ops.sincos
+    psi_max = sensor.psi_max
+    psi_edge = psi_max - 1e-6
+    # c5 + offset <= 0  <=>  |psi| <= psi_max - domain_margin
+    c5_offset = (psi_max ** 2 - (psi_max - domain_margin) ** 2) / (2.0 * psi_max)
+    perturbed = bool(np.any(radii > 0))
+
+    def one(S_i, A, b, values, barrier, i):
+        x, y, psi, u, v, r = S_i[0], S_i[1], S_i[2], S_i[3], S_i[4], S_i[5]
+        c, d = derivatives(x, y, psi)
+        sin, cos = sincos(psi)
+        v_dot, v_rad = sway(u, v, r)
+        for j in range(J):
+            g = d[j]
+            c_j = c[j] + (c5_offset if j == 4 else 0.0)
+            A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos, sin, u, v, r, v_dot, v_rad)
+            A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
+            values[i, j], barrier[i, j] = c[j], h_j
+
+    one = ops.jit(one)
 
     def rows(S, A, b, values, barrier):
-        for i in range(S.shape[0]):
-            psi, u, v, r = S[i, 2], S[i, 3], S[i, 4], S[i, 5]
-            c, d = derivatives(S[i, 0], S[i, 1], psi)
-            sin, cos = sincos(psi)
-            v_dot = sway(u, v, r)
+        n = S.shape[0]
+        for i in range(n):
+            one(S[i], A, b, values, barrier, i)
+        if not perturbed:
+            return
+        tight = np.zeros(J)
+        A_p, b_p = np.empty((1, J, 2)), np.empty((1, J))
+        val_p, bar_p = np.empty((1, J)), np.empty((1, J))
+        s_p = np.empty(6)
+        for i in range(n):
+            tight[:] = 0.0
+            for k in range(6):
+                if radii[k] == 0.0:
+                    continue
+                worst = np.zeros(J)
+                for sign in (-1.0, 1.0):
+                    for m in range(6):
+                        s_p[m] = S[i, m]
+                    s_p[k] += sign * radii[k]
+                    if k == 2:
+                        s_p[2] = min(max(s_p[2], -psi_edge), psi_edge)
+                    one(s_p, A_p, b_p, val_p, bar_p, 0)
+                    for j in range(J):
+                        if whole_row:
+                            growth = (abs(A_p[0, j, 0] - A[i, j, 0]) * u_max
+                                      + abs(A_p[0, j, 1] - A[i, j, 1]) * r_max - (b_p[0, j] - b[i, j]))
+                        else:
+                            growth = bar_p[0, j] - barrier[i, j]
+                        if growth > worst[j]:
+                            worst[j] = growth
+                for j in range(J):
+                    tight[j] += worst[j]
             for j in range(J):
-                g = d[j]
-                A_u, A_r, b_j, h_j = row(c[j], g[0], g[1], g[2], g[3], g[4], cos, sin, u, v, r, v_dot)
-                A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
-                values[i, j], barrier[i, j] = c[j], h_j
+                if whole_row:
+                    b[i, j] -= tight[j]
+                else:
+                    b[i, j] -= gamma * tight[j]
+                    barrier[i, j] += tight[j]
 
     return ops.jit(rows)

@@ -1,7 +1,8 @@
 """Gymnasium wrappers that filter every action of ``ViableMarine-v0`` (single and native vector env).
 
 The wrapper overrides ``step`` (an ``ActionWrapper`` does not see the state the filter needs): it
-reads the true state, turns the normalised action into the commanded ``(u_r, r)``, filters it,
+reads the state estimate (``env.unwrapped.state_estimate``: the true state plus the env's declared
+measurement error; never the true state itself), turns the normalised action into the commanded ``(u_r, r)``, filters it,
 steps the env with the safe action, and adds the filter's diagnostics as ``info["safety_filter"]``.
 
 **Which action the learner sees.** The wrapper's ``step`` receives the policy's own (nominal) action
@@ -60,7 +61,7 @@ class SafetyFilterWrapper(_Filtering, gym.Wrapper):
         self._setup(env, safety_filter, correction_penalty)
 
     def step(self, action):
-        applied, finfo = self._filter(self.env.unwrapped.state, action, (2,))
+        applied, finfo = self._filter(self.env.unwrapped.state_estimate, action, (2,))
         obs, reward, terminated, truncated, info = self.env.step(applied)
         info["safety_filter"] = finfo
         if self.correction_penalty:
@@ -84,7 +85,7 @@ class VectorSafetyFilterWrapper(_Filtering, VectorWrapper):
         n = self.num_envs
         base = self.env.unwrapped
         restarting = base.autoreset_envs  # these sub-envs start an episode: their action is ignored
-        applied, finfo = self._filter(base.state, actions, (n, 2))
+        applied, finfo = self._filter(base.state_estimate, actions, (n, 2))
         obs, reward, terminated, truncated, info = self.env.step(applied)
         if self.correction_penalty:
             reward = reward - self.correction_penalty * np.where(restarting, 0.0, finfo["correction"]) ** 2

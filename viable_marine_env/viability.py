@@ -49,6 +49,8 @@ __all__ = [
     "sample_viable_states_each",
     "wrap_angle",
     "make_constraint_kernel",
+    "make_bounded_derivative_kernel",
+    "bounded_constraint_derivatives",
     "NUM_CONSTRAINTS",
     "CONSTRAINT_NAMES",
 ]
@@ -132,6 +134,65 @@ def make_derivative_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[...
         return constraint_values(x, y, psi), rows
 
     return ops.jit(derivatives)
+
+
+def make_bounded_derivative_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+    """Build ``d(x, y, psi) -> (c~, rows)``: K's constraints in a bounded form, with exact derivatives.
+
+    Inside the domain D the cosines below are > 0, so each ``c~_j`` has the sign of ``c_j`` and K is the
+    same set; but ``c~`` has no pole at the domain edge (where ``tan(psi -+ alpha)`` of (20a)-(20b) blows
+    up), and bounded gradients: a safety filter that reads an estimated state needs rows that change little
+    over the estimate's error. ::
+
+        c~1 = cos(psi - alpha) c1 = (y + y_T) cos(psi - alpha) - x sin(psi - alpha)
+        c~2 = cos(psi + alpha) c2 = (y_T - y) cos(psi + alpha) + x sin(psi + alpha)
+        c~3 = cos(psi) c3 = L_min cos(psi) + x,      c~4 = cos(psi) c4 = -x - L_max cos(psi),      c~5 = c5
+
+    ``rows[j] = (dc/dx, dc/dy, dc/dpsi, d2c/dx dpsi, d2c/dy dpsi, d2c/dpsi2)``: each ``c~_j`` is still affine
+    in x and in y (``d2c/dx2 = d2c/dy2 = d2c/dx dy = 0``).
+    """
+    sin, cos, wrap = ops.sin, ops.cos, ops.wrap
+    alpha, y_T, L_min, L_max = sensor.alpha, sensor.y_T, sensor.L_min, sensor.L_max
+    psi_max = sensor.psi_max
+    psi_max_sq, inv_psi_max, inv_2psi_max = psi_max * psi_max, 1.0 / psi_max, 0.5 / psi_max
+
+    def derivatives(x, y, psi):
+        s1, k1 = sin(psi - alpha), cos(psi - alpha)
+        s2, k2 = sin(psi + alpha), cos(psi + alpha)
+        s0, k0 = sin(psi), cos(psi)
+        psi_w = wrap(psi)
+        c1 = (y + y_T) * k1 - x * s1
+        c2 = (y_T - y) * k2 + x * s2
+        values = (c1, c2, L_min * k0 + x, -x - L_max * k0, (psi_w * psi_w - psi_max_sq) * inv_2psi_max)
+        rows = (
+            (-s1, k1, -(y + y_T) * s1 - x * k1, -k1, -s1, -c1),
+            (s2, -k2, -(y_T - y) * s2 + x * k2, k2, s2, -c2),
+            (1.0, 0.0, -L_min * s0, 0.0, 0.0, -L_min * k0),
+            (-1.0, 0.0, L_max * s0, 0.0, 0.0, L_max * k0),
+            (0.0, 0.0, psi_w * inv_psi_max, 0.0, 0.0, inv_psi_max),
+        )
+        return values, rows
+
+    return ops.jit(derivatives)
+
+
+def bounded_constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
+    """The bounded forms ``c~`` of :func:`make_bounded_derivative_kernel` with their exact derivatives.
+
+    :return: ``c~`` (..., 5), ``grad`` (..., 5, 3), ``hessian`` (..., 5, 3, 3)
+    """
+    x, y, psi = _pose(eta)
+    values, rows = make_bounded_derivative_kernel(sensor, _ops.ARRAY)(x, y, psi)
+    shape = np.shape(x)
+    grad = np.empty(shape + (5, 3))
+    hess = np.zeros(shape + (5, 3, 3))
+    for j, row in enumerate(rows):
+        for k in range(3):
+            grad[..., j, k] = row[k]
+        hess[..., j, 0, 2] = hess[..., j, 2, 0] = row[3]
+        hess[..., j, 1, 2] = hess[..., j, 2, 1] = row[4]
+        hess[..., j, 2, 2] = row[5]
+    return np.stack(np.broadcast_arrays(*values), axis=-1), grad, hess
 
 
 def constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
