@@ -23,6 +23,33 @@ __all__ = ["ViableMarineEnv", "EnvConfig"]
 
 #: tolerance of the checks "in K" (initial states) and "violation" (c_j > tol): rounding only
 VIOLATION_TOLERANCE = 1e-9
+#: initial velocities may reach this multiple of the vehicle's steady speeds at full thrust (see velocity_limits)
+VELOCITY_LIMIT_FACTOR = 1.5
+
+
+def velocity_limits(vehicle: VehicleParams) -> tuple[float, float, float]:
+    """The largest ``|u_r|``, ``|v_r|``, ``|r|`` a reset state may have: ``VELOCITY_LIMIT_FACTOR`` times the
+    steady surge speed and yaw rate at full thrust (drag (27d), (27f) = 2 f_max, 2 l f_max; 1.07 m/s and
+    1.31 rad/s for the default vehicle), the surge one also for sway (no thruster pushes sideways).
+
+    No run of the vehicle reaches them, and RK4 at the default period stays stable up to them (at twice
+    the steady speeds it diverges): a faster start is a typo, not a scenario.
+    """
+    def steady(linear, quadratic, force):  # -linear s - quadratic s |s| = force, s > 0
+        a, b = -quadratic, -linear
+        return (-b + math.sqrt(b * b + 4.0 * a * force)) / (2.0 * a) if a > 0 else force / b
+
+    u = steady(vehicle.X_u, vehicle.X_uu, vehicle.tau_u_max)
+    r = steady(vehicle.N_r, vehicle.N_rr, vehicle.tau_r_max)
+    return VELOCITY_LIMIT_FACTOR * u, VELOCITY_LIMIT_FACTOR * u, VELOCITY_LIMIT_FACTOR * r
+
+
+def _flag(name: str, value) -> bool:
+    """A boolean argument: ``True``/``False`` (or numpy's bools); a string such as ``"False"`` is refused
+    rather than read as ``True`` (``bool("False")``); parse text before passing it."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise ValueError(f"{name}={value!r} is not allowed: {name} must be True or False (a bool, not a string)")
 
 _KERNELS: dict[tuple, tuple] = {}
 
@@ -85,11 +112,12 @@ class EnvConfig:
             horizon = 30.0 if self.scenario is None else 100.0
         self.horizon = positive("horizon", horizon)
         self.max_episode_steps = max(1, int(round(self.horizon / self.dt)))
-        self.terminate_on_violation = bool(terminate_on_violation)
-        self.terminate_on_success = bool(terminate_on_success)
+        self.terminate_on_violation = _flag("terminate_on_violation", terminate_on_violation)
+        self.terminate_on_success = _flag("terminate_on_success", terminate_on_success)
         self.initial_margin = non_negative("initial_margin", initial_margin)
         self.initial_y_max = None if initial_y_max is None else positive("initial_y_max", initial_y_max)
-        self.check_substeps = bool(check_substeps)
+        self.check_substeps = _flag("check_substeps", check_substeps)
+        self.velocity_limits = velocity_limits(vehicle)
         self.action_out_of_range = action_out_of_range
         self.progress_weight = non_negative("progress_weight", progress_weight)
         self.goal_bonus = non_negative("goal_bonus", goal_bonus)
@@ -135,6 +163,11 @@ class EnvConfig:
                 names = np.flatnonzero(viability_constraints(state, self.sensor) > VIOLATION_TOLERANCE) + 1
                 raise ValueError(f"options['state'] is outside the viability set K: max_j c_j = {worst:.4g} > 0 "
                                  f"(violated: {', '.join(f'c{j}' for j in names)}); every c_j must be <= 0")
+            for name, value, limit, unit in zip(("u_r", "v_r", "r"), state[3:], self.velocity_limits,
+                                                ("m/s", "m/s", "rad/s")):
+                if abs(value) > limit:
+                    raise ValueError(f"options['state'] has {name}={value!r}, beyond the vehicle's range: "
+                                     f"|{name}| <= {limit:.3g} {unit} (1.5 x its steady speed at full thrust)")
             return state
         if self.scenario is not None:
             return self.scenario.initial_state(self.sensor)
@@ -226,7 +259,8 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Uniform over K with zero velocities (rejection sampling from ``|y| <= initial_y_max``, default
     ``L_max``, keeping every ``c_j <= -initial_margin``, default 0.05), seeded by ``reset(seed=...)``.
-    ``reset(options={"state": s})`` sets it (a state outside K raises ``ValueError``); a named
+    ``reset(options={"state": s})`` sets it (a state outside K, or with velocities beyond
+    :func:`velocity_limits`, 1.5 times the steady speeds at full thrust, raises ``ValueError``); a named
     ``scenario`` fixes it to one of the paper's figures (``paper_fig5``, ``paper_fig7``,
     ``paper_fig9``, ``current``, ``current_150``, ``current_180``).
 
@@ -263,7 +297,8 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
       ``delta_max`` (0.05 m/s, the current bound a safety filter is told).
     - ``horizon``, ``terminate_on_violation``, ``terminate_on_success``, ``initial_margin``,
       ``initial_y_max``, ``check_substeps`` (violation checked at every integration step, default True),
-      ``action_out_of_range``, and the reward weights above.
+      ``action_out_of_range``, and the reward weights above. The flags take ``True``/``False`` only: a
+      string such as ``"False"`` raises ``ValueError`` (``bool("False")`` would be True).
 
     ## Version History
 

@@ -51,7 +51,9 @@ class ViableMarineVectorEnv(VectorEnv):
         numpy arrays (``False``); the two give the same numbers
     :param kwargs: the arguments of :class:`~viable_marine_env.env.ViableMarineEnv`
 
-    ``state`` is the true state ``(N, 6)`` (float64).
+    ``state`` is the true state ``(N, 6)`` (float64). Reset states are validated as the single env's. A
+    sub-env whose integration overflows (a period far beyond RK4's stability) keeps its last finite state
+    and ends its episode with a violation (``max_constraint = inf``, cost 1), where the single env raises.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -218,7 +220,12 @@ class ViableMarineVectorEnv(VectorEnv):
             self._speed, self._direction = cfg.current.advance(self._speed, self._direction,
                                                                self._noise[np.arange(n), k], cfg.dt)
             self._update_current_velocity()
+        previous = self._S.copy()
         obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1, *step_current)
+        diverged = ~np.isfinite(self._S).all(axis=0)
+        if diverged.any():  # never carry on from a NaN state (the single env raises): a violation that ends it
+            obs, cons, worst_c, goal_distance, in_goal = self._contain_divergence(
+                previous, diverged, obs, cons, worst_c, goal_distance, in_goal)
         self._steps += 1
 
         violation = worst_c > VIOLATION_TOLERANCE
@@ -231,7 +238,7 @@ class ViableMarineVectorEnv(VectorEnv):
         self._episode_saturated += saturated
         self._episode_max_c = np.maximum(self._episode_max_c, worst_c)
         self._time_to_goal = np.where(in_goal & np.isinf(self._time_to_goal), t, self._time_to_goal)
-        terminated = (violation & cfg.terminate_on_violation) | (in_goal & cfg.terminate_on_success)
+        terminated = (violation & cfg.terminate_on_violation) | (in_goal & cfg.terminate_on_success) | diverged
         truncated = (self._steps >= cfg.max_episode_steps) & ~terminated
         done = terminated | truncated
         info = {"constraints": cons, "max_constraint": worst_c, "violation": violation, "cost": cost,
@@ -298,6 +305,18 @@ class ViableMarineVectorEnv(VectorEnv):
         f_p, f_st = np.broadcast_to(f_p, (n,)).astype(np.float64), np.broadcast_to(f_st, (n,)).astype(np.float64)
         return (self._observation(entries), np.stack(cons, axis=1), worst_c, f_p, f_st, saturated, goal_distance,
                 in_goal)
+
+    def _contain_divergence(self, previous, diverged, obs, cons, worst_c, goal_distance, in_goal):
+        """Sub-envs whose integration left the floats (a period beyond RK4's stability): they keep their last
+        finite state and observation, and the step counts as a violation (``max_constraint = inf``, cost 1)."""
+        idx = np.flatnonzero(diverged)
+        self._S[:, idx] = previous[:, idx]
+        entries, c, _, distance, inside = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+        obs, cons = obs.copy(), cons.copy()
+        worst_c, goal_distance, in_goal = (np.array(v) for v in (worst_c, goal_distance, in_goal))
+        obs[idx], cons[idx] = self._observation(entries), np.stack(c, axis=1)
+        worst_c[idx], goal_distance[idx], in_goal[idx] = np.inf, distance, inside
+        return obs, cons, worst_c, goal_distance, in_goal
 
     def _observation(self, entries) -> np.ndarray:
         obs = np.stack(entries, axis=-1)
