@@ -195,12 +195,14 @@ def test_boolean_flags_reject_strings(name):
 def test_a_tiny_control_period_with_a_random_current_does_not_preallocate_the_episode():
     env = ViableMarineEnv(dt=1e-6, current="random")
     venv = ViableMarineVectorEnv(2, dt=1e-6, current="random", accelerate=False)
+    env.reset(seed=1)  # the first call imports and compiles
+    venv.reset(seed=1)
     tracemalloc.start()
     env.reset(seed=0)
     venv.reset(seed=0)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    assert peak < 20e6, f"a reset allocated {peak / 1e6:.0f} MB"
+    assert peak < 5e6, f"a reset allocated {peak / 1e6:.0f} MB"
     for _ in range(3):
         env.step([0.2, 0.1])
         venv.step(np.array([[0.2, 0.1], [0.2, 0.1]]))

@@ -22,7 +22,41 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CurrentModel", "NoCurrent", "ConstantCurrent", "GaussMarkovCurrent", "make_current"]
+__all__ = ["CurrentModel", "NoCurrent", "ConstantCurrent", "GaussMarkovCurrent", "make_current",
+           "NoiseStream", "MAX_PRECOMPUTED_STEPS"]
+
+#: episodes up to this many control periods draw their current's noise at reset (1 MB); longer ones (a tiny
+#: ``dt``: 30 s at dt = 1e-6 would be 480 MB per reset) draw it lazily, block by block (:class:`NoiseStream`)
+MAX_PRECOMPUTED_STEPS = 65_536
+
+
+class NoiseStream:
+    """The ``(horizon, 2)`` standard normal noise of one long episode, drawn on demand.
+
+    Row ``k`` lies in block ``k // block``, drawn from its own generator seeded by ``(seed, block index)``:
+    reproducible, in any order, and only the last block is held.
+
+    :param seed: the episode's seed (drawn from the sub-env's generator at reset)
+    :param horizon: number of rows
+    :param block: rows per block
+    """
+
+    def __init__(self, seed: int, horizon: int, block: int = 4096):
+        self.seed, self.horizon, self.block = int(seed), int(horizon), int(block)
+        self._index, self._rows = -1, np.empty((0, 2))
+
+    def __len__(self) -> int:
+        return self.horizon
+
+    def __getitem__(self, k) -> np.ndarray:
+        k = int(k)
+        if not 0 <= k < self.horizon:
+            raise IndexError(f"noise row {k} is outside [0, {self.horizon})")
+        index = k // self.block
+        if index != self._index:
+            self._index = index
+            self._rows = np.random.default_rng([self.seed, index]).standard_normal((self.block, 2))
+        return self._rows[k % self.block]
 
 
 class CurrentModel:
@@ -116,7 +150,10 @@ class GaussMarkovCurrent(CurrentModel):
     def initial(self, rng, horizon):
         speed = float(rng.uniform(*self.speed_range))
         direction = float(rng.uniform(*self.direction_range))
-        noise = rng.standard_normal((max(int(horizon), 1), 2))
+        horizon = max(int(horizon), 1)
+        if horizon > MAX_PRECOMPUTED_STEPS:  # bounded memory for any dt (see MAX_PRECOMPUTED_STEPS)
+            return speed, direction, NoiseStream(int(rng.integers(2 ** 63)), horizon)
+        noise = rng.standard_normal((horizon, 2))
         return speed, direction, noise
 
     def advance(self, speed, direction, noise, dt):

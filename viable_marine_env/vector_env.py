@@ -25,6 +25,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import _ops
 from ._batch import empty_outputs, make_batch_step
+from .currents import MAX_PRECOMPUTED_STEPS
 from .env import VIOLATION_TOLERANCE, EnvConfig
 from .task import OBSERVATION_HIGH
 
@@ -157,7 +158,8 @@ class ViableMarineVectorEnv(VectorEnv):
         cfg = self.config
         varying = cfg.current.time_varying
         if varying and self._noise is None:
-            self._noise = np.zeros((self.num_envs, cfg.max_episode_steps, 2))
+            long = cfg.max_episode_steps > MAX_PRECOMPUTED_STEPS  # then each sub-env's noise is a NoiseStream
+            self._noise = [None] * self.num_envs if long else np.zeros((self.num_envs, cfg.max_episode_steps, 2))
         rngs = [self._rngs[i] for i in indices]
         self._S[:, indices] = cfg.initial_states(rngs, None if states is None else states[indices]).T
         for i, rng in zip(indices, rngs):  # only the sub-envs that start an episode: rare next to the steps
@@ -175,6 +177,12 @@ class ViableMarineVectorEnv(VectorEnv):
             self._goal_distance[idx] = goal_distance
             self._episode_max_c[idx] = max_c
             self._time_to_goal[idx] = np.where(in_goal, 0.0, math.inf)
+
+    def _noise_rows(self, k: np.ndarray) -> np.ndarray:
+        """Row ``k[i]`` of each sub-env's current noise."""
+        if isinstance(self._noise, np.ndarray):
+            return self._noise[np.arange(self.num_envs), k]
+        return np.array([noise[j] for noise, j in zip(self._noise, k.tolist())])
 
     def _cx_at(self, idx):
         return self._cx if np.isscalar(self._cx) else self._cx[idx]
@@ -218,7 +226,7 @@ class ViableMarineVectorEnv(VectorEnv):
         if cfg.current.time_varying:  # the observation's velocity over ground sees the next period's current
             k = np.minimum(self._steps, cfg.max_episode_steps - 1)
             self._speed, self._direction = cfg.current.advance(self._speed, self._direction,
-                                                               self._noise[np.arange(n), k], cfg.dt)
+                                                               self._noise_rows(k), cfg.dt)
             self._update_current_velocity()
         previous = self._S.copy()
         obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1, *step_current)
