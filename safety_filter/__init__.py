@@ -6,8 +6,9 @@ The filter's logic (:mod:`.qp`, :mod:`.filters`) knows nothing marine; a constra
 """
 
 from .filters import QPSafetyFilter, SwitchingFilter
+from .qp import FilterStatus
 from .model import ConstraintModel, MarineConstraintModel, Rows
 from .wrappers import SafetyFilterWrapper, VectorSafetyFilterWrapper
 
 __all__ = ["QPSafetyFilter", "SwitchingFilter", "SafetyFilterWrapper", "VectorSafetyFilterWrapper",
-           "ConstraintModel", "MarineConstraintModel", "Rows"]
+           "ConstraintModel", "MarineConstraintModel", "Rows", "FilterStatus"]

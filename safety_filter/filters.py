@@ -14,9 +14,13 @@ The diagnostics (``info``), the same keys for every call:
 ==================  ==========================================================================
 ``u_nom``           the command as given (NaN kept)
 ``u_applied``       the filtered command
-``intervened``      the filter changed the command
-``status``          ``"inactive"`` (command kept), ``"active"`` (projected), ``"backup"``
+``intervened``      the filter changed the command, or decided it by its backup (the least-violating
+                    command may be the command itself)
+``status``          ``"inactive"`` (command kept), ``"active"`` (projected), ``"backup"``: the labels of
+                    :class:`~safety_filter.qp.FilterStatus`
 ``backup``          the backup law was used (infeasible rows, solver failure, invalid command)
+``backup_reason``   why: ``"infeasible"`` (no command in the box meets every row), ``"solver"`` (the
+                    solver failed, or its answer broke a row or the box), ``"invalid_command"``; ``""``
 ``invalid_command`` the command had NaN or inf entries
 ``active_rows``     rows active at the solution (J constraints; the box is not included)
 ``constraints``     the constraint values c_j (<= 0 is safe)
@@ -39,16 +43,17 @@ from viable_marine_env.params import SensorParams, TaskParams
 from viable_marine_env.viability import viability_constraints
 
 from .model import ConstraintModel, MarineConstraintModel, Rows
-from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, _compiled_kernel, least_violation, solve_batch,
-                 solve_qpsolvers)
+from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, OSQP_TIGHT, FilterStatus, _compiled_kernel,
+                 check_solver_options, least_violation, meets_rows, solve_batch, solve_qpsolvers)
 
-__all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES"]
+__all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES", "FilterStatus"]
 
-STATUS_NAMES = np.array(["inactive", "active", "backup"])
-_BACKUP = 2
+STATUS_NAMES = np.array([status.label for status in FilterStatus])
+_BACKUP = FilterStatus.BACKUP
+_MARINE_STATE = "[x, y, psi, u_r, v_r, r]"
 
 
-def _batch(state, command):
+def _batch(state, command, state_dim: int | None = 6):
     s = np.asarray(state, dtype=float)
     w = np.asarray(command, dtype=float)
     single = s.ndim == 1
@@ -56,6 +61,9 @@ def _batch(state, command):
     if s2.ndim != 2 or w2.ndim != 2 or w2.shape[1] != 2 or len(s2) != len(w2):
         raise ValueError(f"state and command must have shapes (n,) and (2,), or (N, n) and (N, 2); "
                          f"got {s.shape} and {w.shape}")
+    if state_dim is not None and s2.shape[1] != state_dim:  # a compiled row kernel would read past each row
+        names = f" {_MARINE_STATE}" if state_dim == 6 else ""
+        raise ValueError(f"state must have {state_dim} entries{names} per row, got shape {s.shape}")
     if not np.isfinite(s2).all():
         raise ValueError("state must be finite (the filter needs the true state)")
     return s2, w2, single
@@ -101,11 +109,17 @@ class QPSafetyFilter:
         self.backup = backup
         span = np.asarray(model.command_high, dtype=float)
         self.weights = 1.0 / span ** 2 if weights is None else np.asarray(weights, dtype=float)
-        if self.weights.shape != (2,) or not np.all(self.weights > 0):
-            raise ValueError(f"weights={weights!r} is not allowed: two positive numbers")
-        if solver == "osqp" and not solver_options:
-            solver_options = dict(eps_abs=1e-10, eps_rel=1e-10, polish=True, max_iter=100_000)
+        if self.weights.shape != (2,) or not np.all(np.isfinite(self.weights) & (self.weights > 0)):
+            raise ValueError(f"weights={weights!r} is not allowed: two finite numbers > 0")
+        if solver == "exact" and solver_options:
+            raise ValueError(f"solver options {solver_options!r} are not allowed with solver='exact' (it takes "
+                             "none): pass them with a qpsolvers backend")
+        if solver == "osqp":  # the user's options over the tight defaults (OSQP's own break the rows)
+            solver_options = {**OSQP_TIGHT, **solver_options}
+        if solver != "exact":
+            check_solver_options(solver, **solver_options)  # a refused option raises here, not in every call
         self.solver_options = solver_options
+        self._state_dim = getattr(model, "state_dim", 6 if isinstance(model, MarineConstraintModel) else None)
 
     @classmethod
     def from_env(cls, env, solver: str = "exact", *, gamma: float = 1.0, weights=None, current="auto",
@@ -148,7 +162,7 @@ class QPSafetyFilter:
 
         :return: the viable command (same shape as ``command``) and the diagnostics
         """
-        states, w_nom, single = _batch(state, command)
+        states, w_nom, single = _batch(state, command, self._state_dim)
         invalid = ~np.isfinite(w_nom).all(axis=1)
         w_ref = np.where(invalid[:, None], 0.0, w_nom) if invalid.any() else w_nom  # invalid: "stop"
         fused = self._fused_kernel()
@@ -161,7 +175,7 @@ class QPSafetyFilter:
                         "status": STATUS_NAMES[status], "backup": np.zeros(len(w), dtype=bool),
                         "invalid_command": invalid, "active_rows": out.active, "constraints": rows.values,
                         "barrier": rows.barrier, "margins": out.margins, "correction": out.correction,
-                        "violation": np.zeros(len(w))}
+                        "violation": np.zeros(len(w)), "backup_reason": np.full(len(w), "", dtype="<U15")}
                 return _unbatch(w, info, single)
         elif self.solver == "exact":
             rows = self.model.rows(states)
@@ -171,7 +185,9 @@ class QPSafetyFilter:
             rows = self.model.rows(states)
             low, high = self.model.command_low, self.model.command_high
             w = solve_qpsolvers(rows.A, rows.b, w_ref, self.weights, low, high, self.solver, **self.solver_options)
-            status = np.where(np.all(np.isfinite(w), axis=1), ACTIVE, INFEASIBLE).astype(np.int8)
+            answered = meets_rows(rows.A, rows.b, w, low, high)  # a backend's answer is checked, never trusted
+            w = np.where(answered[:, None], np.clip(w, low, high), np.nan)
+            status = np.where(answered, ACTIVE, INFEASIBLE).astype(np.int8)
             kept = status == ACTIVE
             status[kept & np.all(np.abs(w - w_ref) <= 1e-9 * (1 + np.abs(w_ref)), axis=1)] = INACTIVE
         failed = (status == INFEASIBLE) | ~np.isfinite(w).all(axis=1)
@@ -179,7 +195,10 @@ class QPSafetyFilter:
         if failed.any():
             w[failed], violation[failed] = self._backup(states[failed], rows, failed, w_ref[failed])
         status = np.where(failed | invalid, _BACKUP, status)
-        return _unbatch(w, self._info(w_nom, w, status, invalid, rows, violation), single)
+        info = self._info(w_nom, w, status, invalid, rows, violation)
+        info["backup_reason"] = np.where(invalid, "invalid_command", np.where(
+            ~failed, "", np.where(violation > FEAS_TOL, "infeasible", "solver")))
+        return _unbatch(w, info, single)
 
     def _fused_kernel(self):
         """The compiled rows + exact solve + diagnostics loop, when the model has compiled rows and numba is
@@ -217,7 +236,7 @@ class QPSafetyFilter:
         return {
             "u_nom": w_nom.copy(),
             "u_applied": w.copy(),
-            "intervened": invalid | (correction > 1e-12),
+            "intervened": invalid | (status == _BACKUP) | (correction > 1e-12),
             "status": STATUS_NAMES[status],
             "backup": status == _BACKUP,
             "invalid_command": invalid,
@@ -344,5 +363,6 @@ class SwitchingFilter:
             "status": STATUS_NAMES[status], "backup": status == _BACKUP, "invalid_command": invalid,
             "active_rows": law.sigma < 1.0, "constraints": c, "barrier": c, "margins": -c,
             "correction": correction, "violation": np.zeros(len(w)),
+            "backup_reason": np.where(invalid, "invalid_command", ""),
         }
         return _unbatch(w, info, single)

@@ -18,16 +18,42 @@ among the least-violating ones.
 
 from __future__ import annotations
 
+from enum import IntEnum
 from itertools import combinations
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["QPSolution", "solve_batch", "solve_qpsolvers", "least_violation", "stack_bounds",
-           "INACTIVE", "ACTIVE", "INFEASIBLE"]
+__all__ = ["QPSolution", "solve_batch", "solve_qpsolvers", "least_violation", "stack_bounds", "meets_rows",
+           "check_solver_options", "FilterStatus", "INACTIVE", "ACTIVE", "INFEASIBLE", "OSQP_TIGHT", "ANSWER_TOL"]
 
-INACTIVE, ACTIVE, INFEASIBLE = 0, 1, 2
+
+class FilterStatus(IntEnum):
+    """What happened to a command: the codes of :attr:`QPSolution.status` and of a filter's decision.
+
+    They compare equal to the ints 0, 1, 2; :attr:`label` is the filter's ``info["status"]`` string.
+    """
+
+    INACTIVE = 0  #: the command meets every row: kept
+    ACTIVE = 1  #: projected onto the rows
+    BACKUP = 2  #: the QP has no solution (infeasible rows, a failed solver) or the command was invalid
+
+    @property
+    def label(self) -> str:
+        """``"inactive"``, ``"active"`` or ``"backup"``."""
+        return self.name.lower()
+
+
+INACTIVE, ACTIVE = FilterStatus.INACTIVE, FilterStatus.ACTIVE
+INFEASIBLE = FilterStatus.BACKUP  # the QP found no solution: a filter then uses its backup
+_INACTIVE, _ACTIVE, _INFEASIBLE = int(INACTIVE), int(ACTIVE), int(INFEASIBLE)  # plain ints for the numba loop
 FEAS_TOL = 1e-9
+#: the tolerance a qpsolvers backend's answer is checked with (normalised rows, see :func:`meets_rows`): far
+#: below the rows' sampled-data tightening (0.005 at dt = 0.05 s), far above a converged solver's error
+ANSWER_TOL = 1e-6
+#: OSQP's settings for the filter (its defaults, eps 1e-3 without polishing, break the rows); user options
+#: are merged over them
+OSQP_TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 100_000}
 _ZERO_ROW = 1e-12
 
 
@@ -193,7 +219,7 @@ def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_
             active_out[i, j] = False
             mult_out[i, j] = 0.0
         z0, z1 = w_cmd[i, 0] * s0, w_cmd[i, 1] * s1
-        status_out[i] = 2
+        status_out[i] = _INFEASIBLE
         w_out[i, 0] = w_out[i, 1] = np.nan
         if never:
             continue
@@ -204,7 +230,7 @@ def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_
                 feasible = False
         if feasible:
             w_out[i, 0], w_out[i, 1] = z0 / s0, z1 / s1
-            status_out[i] = 0
+            status_out[i] = _INACTIVE
             continue
         done = False
         for j in range(m):  # stage 1: one violated row
@@ -213,7 +239,7 @@ def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_
             c0, c1 = z0 - viol[j] * Az[j, 0], z1 - viol[j] * Az[j, 1]
             if _feasible(Az, bz, m, c0, c1, tol):
                 w_out[i, 0], w_out[i, 1] = c0 / s0, c1 / s1
-                status_out[i] = 1
+                status_out[i] = _ACTIVE
                 active_out[i, j] = True
                 mult_out[i, j] = 2.0 * viol[j] * inv[j]
                 done = True
@@ -239,7 +265,7 @@ def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_
                     continue
                 if _feasible(Az, bz, m, v0, v1, tol):
                     w_out[i, 0], w_out[i, 1] = v0 / s0, v1 / s1
-                    status_out[i] = 1
+                    status_out[i] = _ACTIVE
                     active_out[i, j] = active_out[i, k] = True
                     mult_out[i, j] = 2.0 * max(l1, 0.0) * inv[j]
                     mult_out[i, k] = 2.0 * max(l2, 0.0) * inv[k]
@@ -328,8 +354,6 @@ def solve_qpsolvers(A, b, w_cmd, weights, low, high, solver: str = "osqp", **sol
     :func:`solve_batch` to 1e-6; with its defaults (eps 1e-3, no polishing) it is off by up to 0.3 on
     ``scripts/bench_speed.py``'s problems (its table gives the median too).
     """
-    import qpsolvers
-
     A = np.asarray(A, dtype=float)
     b = np.asarray(b, dtype=float)
     w_cmd = np.asarray(w_cmd, dtype=float)
@@ -339,19 +363,53 @@ def solve_qpsolvers(A, b, w_cmd, weights, low, high, solver: str = "osqp", **sol
     high = np.broadcast_to(np.asarray(high, dtype=float), (n, 2))
     out = np.full((n, 2), np.nan)
     solver_options = {"verbose": False, **solver_options}
-    sparse = solver in ("osqp", "scs", "highs")  # these take sparse matrices (no conversion notice)
-    if sparse:
-        from scipy.sparse import csc_matrix
     for i in range(n):
-        P = 2.0 * np.diag(weights[i])
-        qv = -2.0 * weights[i] * w_cmd[i]
-        G = A[i]
-        if sparse:
-            P, G = csc_matrix(P), csc_matrix(G)
         try:
-            sol = qpsolvers.solve_qp(P, qv, G, b[i], lb=low[i], ub=high[i], solver=solver, **solver_options)
+            sol = _solve_one(A, b, w_cmd, weights, low, high, solver, i, solver_options)
         except Exception:  # a backend's failure is reported as NaN, never raised into an episode
             sol = None
         if sol is not None and np.all(np.isfinite(sol)):
             out[i] = sol
     return out
+
+
+def meets_rows(A, b, w, low, high, tol: float = ANSWER_TOL) -> np.ndarray:
+    """Whether each answer ``w`` (N, 2) meets its rows, ``(A_j w - b_j) / ||A_j|| <= tol`` (``<= tol`` for a
+    row shorter than 1), and the box within ``tol`` of its span. NaN answers fail."""
+    A = np.asarray(A, dtype=float)
+    w = np.asarray(w, dtype=float)
+    norm = np.linalg.norm(A, axis=2)
+    with np.errstate(invalid="ignore"):
+        excess = np.einsum("njk,nk->nj", A, w) - np.asarray(b, dtype=float)
+        rows_ok = np.all(excess <= tol * np.maximum(norm, 1.0), axis=1)
+        low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        span = high - low
+        box_ok = np.all((w >= low - tol * span) & (w <= high + tol * span), axis=1)
+    return rows_ok & box_ok & np.all(np.isfinite(w), axis=1)
+
+
+def check_solver_options(solver: str, **solver_options: Any) -> None:
+    """Raise a ``ValueError`` naming the options if ``solver`` refuses them, by a trial solve of a small QP
+    (the backends raise on unknown settings, each in its own way; a refused option would otherwise send every
+    filter call to the backup)."""
+    A, b = np.array([[[1.0, 1.0]]]), np.array([[0.5]])
+    try:
+        _solve_one(A, b, np.array([[1.0, 1.0]]), np.ones((1, 2)), -np.ones((1, 2)), np.ones((1, 2)), solver, 0,
+                   {"verbose": False, **solver_options})
+    except Exception as error:  # each backend raises its own type (TypeError, ValueError, AttributeError, ...)
+        raise ValueError(f"solver options {solver_options!r} are not accepted by solver={solver!r}: "
+                         f"{type(error).__name__}: {error}") from None
+
+
+def _solve_one(A, b, w_cmd, weights, low, high, solver, i, solver_options):
+    """Problem ``i`` of the batch through ``qpsolvers.solve_qp`` (its exceptions are the caller's)."""
+    import qpsolvers
+
+    P = 2.0 * np.diag(weights[i])
+    qv = -2.0 * weights[i] * w_cmd[i]
+    G = A[i]
+    if solver in ("osqp", "scs", "highs"):  # these take sparse matrices (no conversion notice)
+        from scipy.sparse import csc_matrix
+
+        P, G = csc_matrix(P), csc_matrix(G)
+    return qpsolvers.solve_qp(P, qv, G, b[i], lb=low[i], ub=high[i], solver=solver, **solver_options)

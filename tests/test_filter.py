@@ -26,7 +26,7 @@ from viable_marine_env.dynamics import state_derivative
 from viable_marine_env.viability import sample_viable_states
 
 INFO_KEYS = {"u_nom", "u_applied", "intervened", "status", "backup", "invalid_command", "active_rows",
-             "constraints", "barrier", "margins", "correction", "violation"}
+             "constraints", "barrier", "margins", "correction", "violation", "backup_reason"}
 
 
 def _states(n, seed=0):

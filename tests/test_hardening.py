@@ -104,7 +104,7 @@ def test_a_wrong_backend_answer_goes_to_the_backup(monkeypatch):
     flt = QPSafetyFilter.from_env(env, solver="daqp")
     states, commands = _random_problems(200, seed=1)
     _, exact = QPSafetyFilter.from_env(env).filter(states, commands)
-    monkeypatch.setattr(qpsolvers, "solve_qp", lambda P, q, *args, **kwargs: -0.5 * q / np.diag(P.toarray()
+    monkeypatch.setattr(qpsolvers, "solve_qp", lambda P, q, *args, **kwargs: -q / np.diag(P.toarray()
                         if hasattr(P, "toarray") else P))  # "answers" the unconstrained minimum: the command
     w, info = flt.filter(states, commands)
     projected = exact["status"] == "active"
