@@ -73,15 +73,37 @@ class SB3VecEnv(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
+    # The sub-envs are one batched env: an attribute is either per sub-env (an array whose first axis has
+    # num_envs entries, e.g. ``state``) or shared by all; a method acts on the whole batch.
+
+    def _per_env(self, value: Any, indices: list[int]) -> list[Any]:
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and len(value) == self.num_envs:
+            return [value[i] for i in indices]
+        return [value for _ in indices]
+
+    def _whole_batch(self, what: str, indices) -> list[int]:
+        idx = list(self._get_indices(indices))
+        if sorted(idx) != list(range(self.num_envs)):
+            raise ValueError(f"{what} with indices={indices!r} is not possible: the native vector env's sub-envs "
+                             "are one batch, it would act on all of them; pass indices=None")
+        return idx
+
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self.venv.unwrapped, attr_name) for _ in self._get_indices(indices)]
+        """The attribute of each sub-env in ``indices``: an array attribute with one entry per sub-env is split,
+        any other value is shared."""
+        return self._per_env(getattr(self.venv.unwrapped, attr_name), list(self._get_indices(indices)))
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        """Set an attribute of the whole batch (``indices`` must cover every sub-env, else ``ValueError``)."""
+        self._whole_batch(f"set_attr({attr_name!r})", indices)
         setattr(self.venv.unwrapped, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        method = getattr(self.venv.unwrapped, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+        """Call a method of the batch once; an array result with one entry per sub-env is split (``indices``
+        must cover every sub-env, else ``ValueError``)."""
+        idx = self._whole_batch(f"env_method({method_name!r})", indices)
+        result = getattr(self.venv.unwrapped, method_name)(*method_args, **method_kwargs)
+        return self._per_env(result, idx)
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
