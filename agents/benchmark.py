@@ -20,7 +20,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
+import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -92,12 +94,14 @@ def _run_eval(job: EvalJob) -> dict[str, Any]:
 def build_grid(out: Path, quick: bool = False, algos=("ppo", "sac"), seeds=(0, 1, 2), scenarios=("nominal", "current"),
                timesteps: dict | None = None, episodes: int | None = None) -> tuple[list[TrainJob], list[EvalJob]]:
     """The training and evaluation jobs of the grid (``quick``: PPO, one seed, short trainings)."""
+    if episodes is not None and (isinstance(episodes, bool) or int(episodes) != episodes or episodes < 1):
+        raise ValueError(f"episodes={episodes!r} is not allowed: episodes must be an integer >= 1 (None: the default)")
     if quick:
         algos, seeds, scenarios = ("ppo",), (0,), tuple(scenarios)
         timesteps = {"ppo": 150_000, **(timesteps or {})}
-        episodes = episodes or 50
+        episodes = 50 if episodes is None else episodes
     timesteps = {"ppo": 1_000_000, "sac": 300_000, "td3": 300_000, **(timesteps or {})}
-    episodes = episodes or 200
+    episodes = 200 if episodes is None else episodes
     trains, evals = [], []
     for scenario in scenarios:
         evals += [
@@ -326,13 +330,40 @@ def _train_seconds(trains: list[TrainJob]) -> float:
     return total
 
 
+def model_zip_problem(path: Path) -> str | None:
+    """Why ``path`` is not a complete SB3 model (None if it is one): not a zip, a failed CRC, or no ``data`` /
+    ``policy.pth`` entry (a truncated save, e.g. of a run killed before saves became atomic)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            broken = archive.testzip()
+            names = set(archive.namelist())
+    except (zipfile.BadZipFile, OSError) as error:
+        return f"not a readable zip ({error})"
+    if broken is not None:
+        return f"entry {broken!r} fails its CRC"
+    missing = {"data", "policy.pth"} - names
+    return f"no {sorted(missing)} entries" if missing else None
+
+
+def _trained(job: TrainJob) -> bool:
+    """Whether a resumed grid may skip ``job``: its ``model.zip`` exists and is complete. A corrupt one is
+    reported on stderr and the run is trained again (its folder's files are overwritten)."""
+    path = Path(job.out) / "model.zip"
+    if not path.is_file():
+        return False
+    problem = model_zip_problem(path)
+    if problem is not None:
+        print(f"benchmark: {path} is corrupt ({problem}): training {job.out} again", file=sys.stderr)
+    return problem is None
+
+
 def run_benchmark(out: Path, quick: bool = False, workers: int = 1, use_ray: bool = False,
                   ray_address: str | None = None, command: str = "", **grid_options) -> list[dict]:
     """Train and evaluate the grid, write the tables and plots; returns the aggregated rows."""
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     trains, evals = build_grid(out, quick, **grid_options)
-    todo = [job for job in trains if not (Path(job.out) / "model.zip").is_file()]  # resumable
+    todo = [job for job in trains if not _trained(job)]  # resumable: finished runs (a complete model.zip) are kept
     _execute(_run_train, todo, workers, use_ray, ray_address)
     rows = _execute(_run_eval, evals, workers, use_ray, ray_address)
     (out / "evaluations.json").write_text(json.dumps(rows, indent=2, default=str))
@@ -348,9 +379,18 @@ def run_benchmark(out: Path, quick: bool = False, workers: int = 1, use_ray: boo
     return table
 
 
-def main(argv=None) -> None:
-    import sys
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (argparse names the flag in its error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be >= 1")
+    return value
 
+
+def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="agents.benchmark", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="PPO only, one seed, short trainings, 50 episodes")
@@ -362,7 +402,8 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--scenarios", nargs="+", default=["nominal", "current"], choices=["nominal", "current"])
     parser.add_argument("--timesteps", nargs="*", default=[], help="per algorithm, e.g. ppo=1000000 sac=300000")
-    parser.add_argument("--episodes", type=int, default=None, help="evaluation episodes per row and seed")
+    parser.add_argument("--episodes", type=_positive_int, default=None,
+                        help="evaluation episodes per row and seed (>= 1)")
     args = parser.parse_args(argv)
     timesteps = {}
     for item in args.timesteps:
@@ -370,6 +411,8 @@ def main(argv=None) -> None:
         if not value:
             raise SystemExit(f"--timesteps entries are algo=N, got {item!r}")
         timesteps[algo] = int(float(value))
+        if timesteps[algo] < 1:
+            raise SystemExit(f"--timesteps {item!r} is not allowed: the number of steps must be >= 1")
     if args.workers < 1:
         raise SystemExit("--workers must be >= 1")
     command = "python -m agents.benchmark " + " ".join(sys.argv[1:] if argv is None else argv)

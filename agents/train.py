@@ -21,8 +21,11 @@ violation rate, success rate, filter intervention rate), checkpoints and the fin
 from __future__ import annotations
 
 import argparse
+import ast
 import json
+import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -38,7 +41,7 @@ CONFIG_DIR = Path(__file__).parent / "configs"
 ENV_ID = "ViableMarine-v0"
 INFO_KEYWORDS = ("episode_cost", "episode_violations", "is_success", "time_to_goal")
 
-__all__ = ["train", "load_hyperparameters", "make_training_env", "scenario_kwargs", "main"]
+__all__ = ["train", "load_hyperparameters", "make_training_env", "scenario_kwargs", "parse_policy_kwargs", "main"]
 
 
 def scenario_kwargs(scenario: str) -> dict[str, Any]:
@@ -121,8 +124,8 @@ def _algorithm_kwargs(algo: str, hyper: dict, n_actions: int) -> tuple[str, dict
     for key in ("n_envs", "n_timesteps", "normalize", "env_wrapper", "frame_stack", "callback"):
         hyper.pop(key, None)
     policy = hyper.pop("policy", "MlpPolicy")
-    if isinstance(hyper.get("policy_kwargs"), str):
-        hyper["policy_kwargs"] = eval(hyper["policy_kwargs"], {"dict": dict, "nn": None})  # zoo convention
+    if isinstance(hyper.get("policy_kwargs"), str):  # the zoo's convention: a Python expression, parsed not run
+        hyper["policy_kwargs"] = parse_policy_kwargs(hyper["policy_kwargs"])
     noise_type, noise_std = hyper.pop("noise_type", None), hyper.pop("noise_std", 0.1)
     if noise_type is not None:
         from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
@@ -130,6 +133,81 @@ def _algorithm_kwargs(algo: str, hyper: dict, n_actions: int) -> tuple[str, dict
         cls = NormalActionNoise if noise_type == "normal" else OrnsteinUhlenbeckActionNoise
         hyper["action_noise"] = cls(np.zeros(n_actions), noise_std * np.ones(n_actions))
     return policy, hyper
+
+
+#: the names ``policy_kwargs`` may use, ``nn.<name>`` (torch.nn's activations)
+ACTIVATIONS = ("Tanh", "ReLU", "LeakyReLU", "ELU", "SELU", "GELU", "SiLU", "Sigmoid", "Softplus", "Identity")
+
+
+def parse_policy_kwargs(text: str) -> dict:
+    """The zoo's ``policy_kwargs`` string as a dict, parsed, never evaluated (it may come from a command line).
+
+    Accepted: literals (numbers, strings, True/False/None, lists, tuples, dicts), ``dict(key=value, ...)`` and
+    the activations ``nn.<name>`` of :data:`ACTIVATIONS` (e.g.
+    ``"dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"``); anything else raises.
+
+    :param text: the expression
+    """
+    import torch.nn as nn
+
+    def fail(node, why: str):
+        raise ValueError(f"policy_kwargs={text!r} is not allowed: {why} (at {ast.unparse(node)!r}); use literals, "
+                         f"dict(key=value, ...) and nn.<activation> with an activation in {ACTIVATIONS}")
+
+    def value(node):
+        if isinstance(node, ast.Constant) and (node.value is None or isinstance(node.value, (bool, int, float, str))):
+            return node.value
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)) and \
+                isinstance(node.operand, ast.Constant) and isinstance(node.operand.value, (int, float)):
+            return -node.operand.value if isinstance(node.op, ast.USub) else node.operand.value
+        if isinstance(node, (ast.List, ast.Tuple)):
+            items = [value(item) for item in node.elts]
+            return items if isinstance(node, ast.List) else tuple(items)
+        if isinstance(node, ast.Dict):
+            if any(key is None for key in node.keys):
+                fail(node, "** unpacking is not parsed")
+            return {value(key): value(item) for key, item in zip(node.keys, node.values)}
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict":
+            if node.args or any(keyword.arg is None for keyword in node.keywords):
+                fail(node, "dict() takes key=value arguments only")
+            return {keyword.arg: value(keyword.value) for keyword in node.keywords}
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "nn":
+            if node.attr not in ACTIVATIONS:
+                fail(node, f"nn.{node.attr} is not an allowed activation")
+            return getattr(nn, node.attr)
+        fail(node, "not a literal, a dict(...) or an nn activation")
+
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as error:
+        raise ValueError(f"policy_kwargs={text!r} is not allowed: not an expression ({error.msg})") from None
+    result = value(tree.body)
+    if not isinstance(result, dict):
+        raise ValueError(f"policy_kwargs={text!r} is not allowed: it must be a dict, got {type(result).__name__}")
+    return result
+
+
+def _check_count(name: str, value, minimum: int) -> None:
+    """An integer argument ``>= minimum`` (None: the default)."""
+    if value is not None and (isinstance(value, bool) or int(value) != value or value < minimum):
+        raise ValueError(f"{name}={value!r} is not allowed: {name} must be an integer >= {minimum}")
+
+
+def _save_atomically(model, path: Path) -> None:
+    """Save ``model`` to ``path`` through a temporary file in the same folder and ``os.replace`` (atomic):
+    SB3 writes its zip in place, and a save killed half-way would leave a truncated ``model.zip`` that a
+    resumed benchmark takes for a finished run."""
+    fd, tmp = tempfile.mkstemp(prefix=".model-", suffix=".zip", dir=path.parent)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's file is private (0600); a saved model is not
+    try:
+        model.save(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _filter_entry(info: dict, key: str):
@@ -222,9 +300,14 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
         raise ValueError(f"learn_from={learn_from!r} is not known: choose 'nominal' or 'applied'")
     if learn_from == "applied" and (algo == "ppo" or filter_kind == "none"):
         raise ValueError("learn_from='applied' needs an off-policy algorithm (sac, td3) behind a filter")
+    _check_count("timesteps", timesteps, 1)
+    _check_count("n_envs", n_envs, 1)
+    _check_count("checkpoint_freq", checkpoint_freq, 0)
     hyper = load_hyperparameters(algo, config, hyperparams)
-    n_envs = int(n_envs or hyper.get("n_envs", 1))
-    timesteps = int(timesteps or hyper.get("n_timesteps", 100_000))
+    n_envs = int(n_envs if n_envs is not None else hyper.get("n_envs", 1))
+    timesteps = int(timesteps if timesteps is not None else hyper.get("n_timesteps", 100_000))
+    _check_count("n_envs (config)", n_envs, 1)
+    _check_count("n_timesteps (config)", timesteps, 1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
@@ -250,7 +333,7 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=progress,
                 tb_log_name=f"{algo}_{filter_kind}")
     elapsed = time.perf_counter() - start
-    model.save(out / "model.zip")
+    _save_atomically(model, out / "model.zip")
     record["train_seconds"] = elapsed
     record["steps_per_second"] = timesteps / elapsed
     (out / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(record, default=str)), sort_keys=False))
@@ -268,14 +351,28 @@ def _parse_overrides(items: list[str]) -> dict:
     return out
 
 
+def _count(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (argparse names the flag in its error)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be >= {minimum}")
+        return value
+
+    return parse
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="agents.train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=ALGOS, default="ppo")
     parser.add_argument("--filter", choices=FILTERS, default="none", dest="filter_kind")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--timesteps", type=int, default=None, help="default: n_timesteps of the config")
-    parser.add_argument("--n-envs", type=int, default=None, help="default: n_envs of the config")
+    parser.add_argument("--timesteps", type=_count(1), default=None, help="default: n_timesteps of the config")
+    parser.add_argument("--n-envs", type=_count(1), default=None, help="default: n_envs of the config")
     parser.add_argument("--scenario", choices=SCENARIOS, default="nominal")
     parser.add_argument("--vec-env", choices=VEC_ENVS, default="native")
     parser.add_argument("--config", default=None, help="zoo-style YAML (default: agents/configs/<algo>.yml)")
@@ -283,7 +380,8 @@ def main(argv=None) -> None:
     parser.add_argument("--out", default=None, help="run directory (default: runs/<algo>_<filter>_<scenario>_s<seed>)")
     parser.add_argument("--correction-penalty", type=float, default=0.0)
     parser.add_argument("--learn-from", choices=("nominal", "applied"), default="nominal")
-    parser.add_argument("--checkpoint-freq", type=int, default=0, help="save every N env steps (0: only the end)")
+    parser.add_argument("--checkpoint-freq", type=_count(0), default=0,
+                        help="save every N env steps (0: only the end)")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--verbose", type=int, default=0)

@@ -2,6 +2,8 @@
 
     ./dev main            # or: python -m scripts.main --out results/main
 
+The outputs go to ``--out`` (default ``results/main/``, ignored by git: a run leaves the work tree clean).
+
 1. Fig. 7's scenario (the switching law (26) from a start on c2 = c4 = 0, dt = 0.01, thrust actions):
    prints the constraint margins along the run and writes ``paper_fig7.png`` (the path with the
    field-of-view wedges, and every c_j(t)).
@@ -26,6 +28,9 @@ from agents.paper import run_scenario  # noqa: E402
 from viable_marine_env import SensorParams, TaskParams  # noqa: E402
 from viable_marine_env.plotting import draw_scene, plot_constraints, plot_path  # noqa: E402
 from viable_marine_env.viability import CONSTRAINT_NAMES  # noqa: E402
+
+#: where the main job writes by default (listed in .gitignore)
+DEFAULT_OUT = "results/main"
 
 
 def paper_scenario(out: Path) -> None:
@@ -53,7 +58,8 @@ def paper_scenario(out: Path) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("results/main"))
+    parser.add_argument("--out", type=Path, default=Path(DEFAULT_OUT),
+                        help=f"output folder (default {DEFAULT_OUT}, ignored by git)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
