@@ -1,6 +1,5 @@
 """Bad input and silent failures (issue 11, "Defects"): each test failed on the code before its fix."""
 
-import os
 import shutil
 import subprocess
 import tracemalloc
