@@ -25,6 +25,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import _ops
 from ._batch import empty_outputs, make_batch_step
+from .currents import MAX_PRECOMPUTED_STEPS
 from .env import VIOLATION_TOLERANCE, EnvConfig
 from .task import OBSERVATION_HIGH
 
@@ -51,7 +52,9 @@ class ViableMarineVectorEnv(VectorEnv):
         numpy arrays (``False``); the two give the same numbers
     :param kwargs: the arguments of :class:`~viable_marine_env.env.ViableMarineEnv`
 
-    ``state`` is the true state ``(N, 6)`` (float64).
+    ``state`` is the true state ``(N, 6)`` (float64). Reset states are validated as the single env's. A
+    sub-env whose integration overflows (a period far beyond RK4's stability) keeps its last finite state
+    and ends its episode with a violation (``max_constraint = inf``, cost 1), where the single env raises.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -172,7 +175,8 @@ class ViableMarineVectorEnv(VectorEnv):
         cfg = self.config
         varying = cfg.current.time_varying
         if varying and self._noise is None:
-            self._noise = np.zeros((self.num_envs, cfg.max_episode_steps, 2))
+            long = cfg.max_episode_steps > MAX_PRECOMPUTED_STEPS  # then each sub-env's noise is a NoiseStream
+            self._noise = [None] * self.num_envs if long else np.zeros((self.num_envs, cfg.max_episode_steps, 2))
         rngs = [self._rngs[i] for i in indices]
         self._S[:, indices] = cfg.initial_states(rngs, None if states is None else states[indices]).T
         random_plant = cfg.plant == "random"
@@ -202,6 +206,12 @@ class ViableMarineVectorEnv(VectorEnv):
             self._goal_distance[idx] = goal_distance
             self._episode_max_c[idx] = max_c
             self._time_to_goal[idx] = np.where(in_goal, 0.0, math.inf)
+
+    def _noise_rows(self, k: np.ndarray) -> np.ndarray:
+        """Row ``k[i]`` of each sub-env's current noise."""
+        if isinstance(self._noise, np.ndarray):
+            return self._noise[np.arange(self.num_envs), k]
+        return np.array([noise[j] for noise, j in zip(self._noise, k.tolist())])
 
     def _evaluate_restarted(self, idx: np.ndarray):
         """Observation entries (of the estimate), constraints, worst constraint and goal flag (of the true
@@ -254,12 +264,17 @@ class ViableMarineVectorEnv(VectorEnv):
         if cfg.current.time_varying:  # the observation's velocity over ground sees the next period's current
             k = np.minimum(self._steps, cfg.max_episode_steps - 1)
             self._speed, self._direction = cfg.current.advance(self._speed, self._direction,
-                                                               self._noise[np.arange(n), k], cfg.dt)
+                                                               self._noise_rows(k), cfg.dt)
             self._update_current_velocity()
         velocity_errors = self._error_at(self._steps)[3:]
         obs_errors = self._error_at(self._steps + 1)
+        previous = self._S.copy()
         obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1, *step_current,
                                                                                           velocity_errors, obs_errors)
+        diverged = ~np.isfinite(self._S).all(axis=0)
+        if diverged.any():  # never carry on from a NaN state (the single env raises): a violation that ends it
+            obs, cons, worst_c, goal_distance, in_goal = self._contain_divergence(
+                previous, diverged, obs, cons, worst_c, goal_distance, in_goal)
         self._steps += 1
 
         violation = worst_c > VIOLATION_TOLERANCE
@@ -272,7 +287,7 @@ class ViableMarineVectorEnv(VectorEnv):
         self._episode_saturated += saturated
         self._episode_max_c = np.maximum(self._episode_max_c, worst_c)
         self._time_to_goal = np.where(in_goal & np.isinf(self._time_to_goal), t, self._time_to_goal)
-        terminated = (violation & cfg.terminate_on_violation) | (in_goal & cfg.terminate_on_success)
+        terminated = (violation & cfg.terminate_on_violation) | (in_goal & cfg.terminate_on_success) | diverged
         truncated = (self._steps >= cfg.max_episode_steps) & ~terminated
         done = terminated | truncated
         info = {"constraints": cons, "max_constraint": worst_c, "violation": violation, "cost": cost,
@@ -345,6 +360,20 @@ class ViableMarineVectorEnv(VectorEnv):
         f_p, f_st = np.broadcast_to(f_p, (n,)).astype(np.float64), np.broadcast_to(f_st, (n,)).astype(np.float64)
         return (self._observation(entries), np.stack(cons, axis=1), worst_c, f_p, f_st, saturated, goal_distance,
                 in_goal)
+
+    def _contain_divergence(self, previous, diverged, obs, cons, worst_c, goal_distance, in_goal):
+        """Sub-envs whose integration left the floats (a period beyond RK4's stability): they keep their last
+        finite state and observation, and the step counts as a violation (``max_constraint = inf``, cost 1)."""
+        idx = np.flatnonzero(diverged)
+        self._S[:, idx] = previous[:, idx]
+        self._AP[:, idx] = 0.0  # the autopilot restarts from the last finite velocities
+        self._AP[0, idx], self._AP[1, idx] = previous[3, idx], previous[5, idx]
+        entries, c, _, distance, inside = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+        obs, cons = obs.copy(), cons.copy()
+        worst_c, goal_distance, in_goal = (np.array(v) for v in (worst_c, goal_distance, in_goal))
+        obs[idx], cons[idx] = self._observation(entries), np.stack(c, axis=1)
+        worst_c[idx], goal_distance[idx], in_goal[idx] = np.inf, distance, inside
+        return obs, cons, worst_c, goal_distance, in_goal
 
     def _observation(self, entries) -> np.ndarray:
         obs = np.stack(entries, axis=-1)
