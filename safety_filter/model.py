@@ -359,7 +359,7 @@ def _compiled_rows(key: tuple):
     radii = np.array(key[16], dtype=np.float64)
     domain_margin = key[17]
     whole_row = key[18] == "row"
-    gamma = key[4]
+    gamma, tau = key[4], key[3]
     # with the barrier tightening the tracking error enters through the box of reference velocities around
     # the estimate (state_radii): that shifts each barrier by ~tau (|g_u| E_u + |g_r| E_r), the inflation of
     # the safe set an input-to-state-safe barrier shows under a disturbance of that size (Kolathaya & Ames,
@@ -412,12 +412,21 @@ def _compiled_rows(key: tuple):
         A_p, b_p = np.empty((1, J, 2)), np.empty((1, J))
         val_p, bar_p = np.empty((1, J)), np.empty((1, J))
         s_p = np.empty(6)
+        worst = np.zeros(J)
         for i in range(n):
             tight[:] = 0.0
-            for k in range(6):
+            # the barrier h = c + tau c' is linear in the velocities: their share of the tightening is exact
+            if not whole_row and tau > 0.0:
+                c, d = derivatives(S[i, 0], S[i, 1], S[i, 2])
+                sin, cos = sincos(S[i, 2])
+                for j in range(J):
+                    G_x, G_y, g_r = d[j][0], d[j][1], d[j][2]
+                    tight[j] += tau * (abs(G_x * cos + G_y * sin) * radii[3] + abs(-G_x * sin + G_y * cos) * radii[4]
+                                       + abs(g_r) * radii[5])
+            for k in range(6 if whole_row else 3):
                 if radii[k] == 0.0:
                     continue
-                worst = np.zeros(J)
+                worst[:] = 0.0
                 for sign in (-1.0, 1.0):
                     for m in range(6):
                         s_p[m] = S[i, m]
