@@ -209,3 +209,55 @@ def test_render_rgb_array_and_human():
     human.reset(seed=0)
     human.step(np.zeros(2, np.float32))
     human.close()
+
+
+def _turn_away_and_back(step, reset, turn_steps):
+    """From a pose in G, yaw away (the target leaves the view: c1 > 0) for ``turn_steps`` steps, then turn
+    back by feedback on the heading error and hold: the episode ends in G."""
+    from viable_marine_env.task import decode_observation
+
+    obs = reset()
+    violations = 0
+    for k in range(120):
+        turn = 1.0 if k < turn_steps else float(np.clip(-3.0 * decode_observation(obs)["heading_error"], -1, 1))
+        obs, info, done = step(np.array([0.0, turn], np.float32))
+        violations += int(info["violation"])
+        if done:
+            return info, violations
+    raise AssertionError("the 6 s horizon did not end the episode")
+
+
+@pytest.mark.parametrize("vector", [False, True])
+@pytest.mark.parametrize("turn_steps", [0, 25])
+def test_success_is_reach_avoid_an_episode_that_left_k_is_not_one(vector, turn_steps):
+    """Success means G at the end AND never out of K: with terminate_on_violation=False an episode that
+    leaves K (turn_steps=25) and comes back into G is no success; the same run without the excursion is."""
+    from viable_marine_env import ViableMarineVectorEnv
+
+    start = [-0.5, 0.0, 0.0, 0.0, 0.0, 0.0]  # on C facing the target: in G
+    kwargs = {"horizon": 6.0, "terminate_on_violation": False}
+    if vector:
+        env = ViableMarineVectorEnv(1, **kwargs)
+
+        def reset():
+            return env.reset(options={"state": start})[0][0]
+
+        def step(action):
+            obs, _, term, trunc, info = env.step(action[None])
+            obs = obs[0]
+            info = {k: v[0] for k, v in info.items() if isinstance(v, np.ndarray) and v.dtype != object}
+            return obs, info, bool(term[0] or trunc[0])
+    else:
+        env = gym.make("ViableMarine-v0", **kwargs)
+
+        def reset():
+            return env.reset(options={"state": start})[0]
+
+        def step(action):
+            obs, _, term, trunc, info = env.step(action)
+            return obs, info, term or trunc
+
+    info, violations = _turn_away_and_back(step, reset, turn_steps)
+    assert info["success"]  # in G at the end either way
+    assert info["episode_violations"] == violations and (violations > 0) == (turn_steps > 0)
+    assert bool(info["episode_success"]) == bool(info["is_success"]) == (violations == 0)

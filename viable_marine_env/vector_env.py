@@ -240,9 +240,10 @@ class ViableMarineVectorEnv(VectorEnv):
                 "time": t.astype(np.float64)}
         for key in list(info):
             info[f"_{key}"] = np.ones(n, dtype=bool)
+        reach_avoid = in_goal & (self._episode_violations == 0)  # reach G, never leave K (as the single env)
         episode = {"episode_cost": self._episode_cost.copy(), "episode_violations": self._episode_violations.copy(),
-                   "episode_max_constraint": self._episode_max_c.copy(), "episode_success": in_goal.copy(),
-                   "is_success": in_goal.copy(), "time_to_goal": self._time_to_goal.copy(),
+                   "episode_max_constraint": self._episode_max_c.copy(), "episode_success": reach_avoid,
+                   "is_success": reach_avoid.copy(), "time_to_goal": self._time_to_goal.copy(),
                    "episode_saturated_steps": self._episode_saturated.copy()}
         ended = done & ~autoreset  # autoreset envs were simulated from a finished state: discard them
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
