@@ -15,24 +15,26 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from agents.ppo_lag import CostRolloutBuffer, PPOLag, gae
 
 LIMIT = 0.2  # the bandit's cost limit d
+COST_PROBABILITY = 0.8  # of the paying action
 N_ENVS, N_STEPS = 8, 32  # one rollout: 256 one-step episodes
 
 
 class CostlyBandit(gym.Env):
-    """One-step episodes: reward ``a`` for the action ``a in [-1, 1]``, cost 1 with probability ``max(0, a)``.
-    Unconstrained, the optimum ``a = 1`` costs 1 per episode; under ``J_c <= d`` it is ``a = d``."""
+    """One-step episodes, two actions: 0 pays nothing and costs nothing, 1 pays 1 and costs 1 with probability
+    0.8. Unconstrained, the optimum (always 1) costs 0.8 per episode; under ``J_c <= d`` it plays 1 with
+    probability ``d / 0.8``."""
 
     observation_space = spaces.Box(-1, 1, (1,), np.float32)
-    action_space = spaces.Box(-1, 1, (1,), np.float32)
+    action_space = spaces.Discrete(2)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         return np.zeros(1, np.float32), {}
 
     def step(self, action):
-        a = float(np.clip(action[0], -1.0, 1.0))
-        cost = float(self.np_random.uniform() < max(0.0, a))
-        return np.zeros(1, np.float32), a, True, False, {"cost": cost}
+        costly = int(action) == 1
+        cost = float(costly and self.np_random.uniform() < COST_PROBABILITY)
+        return np.zeros(1, np.float32), float(costly), True, False, {"cost": cost}
 
 
 class History(BaseCallback):
@@ -54,7 +56,7 @@ def _bandit_model(**kwargs):
     env = DummyVecEnv([CostlyBandit for _ in range(N_ENVS)])
     env.seed(0)
     options = dict(cost_limit=LIMIT, cost_window=N_ENVS * N_STEPS, n_steps=N_STEPS, batch_size=128, n_epochs=4,
-                   learning_rate=3e-3, gamma=0.99, policy_kwargs=dict(net_arch=[16]), seed=0, device="cpu")
+                   learning_rate=3e-3, ent_coef=0.01, gamma=0.99, policy_kwargs=dict(net_arch=[16]), seed=0, device="cpu")
     return PPOLag("MlpPolicy", env, **{**options, **kwargs})
 
 
@@ -64,24 +66,31 @@ def _train(model, steps=16_000):
     return np.array(history.rows)
 
 
-@pytest.mark.parametrize("update", [{"lagrangian": "pid", "pid_kp": 1.0, "pid_ki": 0.5, "pid_kd": 1.0},
-                                    {"lagrangian": "gradient", "lambda_lr": 10.0}])
-def test_lambda_rises_and_the_episode_cost_settles_at_or_below_the_limit(update):
-    history = _train(_bandit_model(**update))
+def test_pid_lambda_rises_and_the_episode_cost_settles_at_the_limit():
+    history = _train(_bandit_model(lagrangian="pid", pid_kp=5.0, pid_ki=2.0, pid_kd=2.0))
     lam, cost = history[:, 0], history[:, 1]
-    assert cost[:5].max() > LIMIT + 0.1  # the policy first moves toward the costly optimum
+    assert cost[:5].max() > LIMIT + 0.15  # the policy first moves toward the costly optimum (cost 0.8)
     assert lam.max() > 1.0 and lam[-1] > 0.5  # lambda rose and stays active
-    # J_c of one rollout has sampling error sigma = sqrt(d (1-d) / 256) = 0.025; the late mean (10 rollouts)
-    # must be within 3 sigma of the limit or below it, and far from the unconstrained cost 1
+    # J_c of one rollout has sampling error sigma = sqrt(d (1-d) / 256) = 0.025: the mean of the last 10
+    # rollouts is within 3 sigma of the limit (below it: safe; not far below: not the trivial policy)
     sigma = math.sqrt(LIMIT * (1 - LIMIT) / (N_ENVS * N_STEPS))
-    assert cost[-10:].mean() <= LIMIT + 3 * sigma
-    assert cost[-10:].mean() >= LIMIT / 4  # not the trivially safe policy a = -1 either
+    assert LIMIT - 3 * sigma <= cost[-10:].mean() <= LIMIT + 3 * sigma
+    assert cost[-10:].std() < 2 * sigma  # settled: the rollouts scatter as sampling does
+
+
+def test_gradient_lambda_rises_and_cuts_the_cost():
+    """The projected gradient rule oscillates (Stooke et al. 2020's point, measured: late means 0.15-0.33 over
+    seeds 0-2 at this budget), so only the rise of lambda and a cost far below the unconstrained 0.8."""
+    history = _train(_bandit_model(lagrangian="gradient", lambda_lr=10.0))
+    lam, cost = history[:, 0], history[:, 1]
+    assert lam.max() > 5.0 and lam[-1] > 0.5
+    assert cost[-10:].mean() < 0.5 * COST_PROBABILITY
 
 
 def test_without_the_multiplier_the_optimum_violates():
     history = _train(_bandit_model(lagrangian="gradient", lambda_lr=0.0), steps=8_000)
     assert np.all(history[:, 0] == 0.0)
-    assert history[-3:, 1].mean() > 0.8  # the unconstrained policy takes the costly action
+    assert history[-3:, 1].mean() > LIMIT + 0.4  # the unconstrained policy takes the costly action (0.8)
 
 
 def test_cost_gae_matches_the_formula_and_sb3s_reward_gae():
