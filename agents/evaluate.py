@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from .rollout import EpisodeResults, run_episodes
-from .train import ALGOS, FILTERS, SCENARIOS, scenario_kwargs
+from .train import ALGOS, FILTERS, SCENARIOS, algorithm_class, scenario_kwargs
 
 __all__ = ["load_policy", "evaluate", "summarize", "main", "POLICY_KINDS"]
 
@@ -47,7 +47,6 @@ def load_policy(spec: str, env, seed: int = 0):
         raise ValueError(f"policy={spec!r} is not known: a saved model (.zip) or one of {POLICY_KINDS}")
     if not path.is_file():
         raise FileNotFoundError(f"model file {path} does not exist")
-    import stable_baselines3 as sb3
     import yaml
 
     algos = list(ALGOS)
@@ -56,7 +55,7 @@ def load_policy(spec: str, env, seed: int = 0):
         algos = [yaml.safe_load(config.read_text())["algo"]]
     for algo in algos:
         try:
-            return getattr(sb3, algo.upper()).load(path, device="cpu")
+            return algorithm_class(algo).load(path, device="cpu")
         except Exception:  # the wrong algorithm for this file: try the next one
             continue
     raise ValueError(f"{path} is not a model of any of {ALGOS}")

@@ -1,12 +1,17 @@
-"""Train PPO, SAC or TD3 (Stable-Baselines3) on ``ViableMarine-v0``, with or without a safety filter.
+"""Train PPO, SAC, TD3 (Stable-Baselines3) or PPO-Lagrangian on ``ViableMarine-v0``, with or without a safety filter.
 
     python -m agents.train --algo ppo --filter qp --seed 0 --timesteps 500000 --out runs/ppo_qp_s0
     viable-marine-train --algo sac --filter none --scenario current --n-envs 4
 
 Hyperparameters come from YAML files in the rl-baselines3-zoo layout (one key per env id; the
-shipped ones are ``agents/configs/{ppo,sac,td3}.yml``); ``--hyperparams key=value`` overrides them.
+shipped ones are ``agents/configs/{ppo,sac,td3,ppo_lag}.yml``); ``--hyperparams key=value`` overrides them.
 A run directory holds the exact config (``config.yaml``), TensorBoard logs (return, episode cost,
-violation rate, success rate, filter intervention rate), checkpoints and the final ``model.zip``.
+violation rate, success rate, filter intervention rate; ``lagrangian/lambda`` for ``ppo_lag``),
+checkpoints, the final ``model.zip`` and ``training_safety.json``: how safe the training itself was
+(episodes and steps that left K while the policy learned, total cost / training steps).
+
+- ``--algo ppo_lag``: :class:`agents.ppo_lag.PPOLag`, PPO with a cost critic and a Lagrange multiplier
+  on the constraint "mean episode cost <= cost_limit" (the env's ``info["cost"]``).
 
 - ``--filter qp|switching`` puts the filter in the training loop (the policy learns behind it);
   ``--filter none`` trains without one; deploying a model trained without the filter behind it is
@@ -30,7 +35,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-ALGOS = ("ppo", "sac", "td3")
+ALGOS = ("ppo", "sac", "td3", "ppo_lag")
+ON_POLICY = ("ppo", "ppo_lag")
 FILTERS = ("none", "qp", "switching")
 SCENARIOS = ("nominal", "current")
 VEC_ENVS = ("native", "subproc", "dummy")
@@ -38,7 +44,8 @@ CONFIG_DIR = Path(__file__).parent / "configs"
 ENV_ID = "ViableMarine-v0"
 INFO_KEYWORDS = ("episode_cost", "episode_violations", "is_success", "time_to_goal")
 
-__all__ = ["train", "load_hyperparameters", "make_training_env", "scenario_kwargs", "main"]
+__all__ = ["train", "load_hyperparameters", "make_training_env", "scenario_kwargs", "algorithm_class",
+           "read_training_safety", "main"]
 
 
 def scenario_kwargs(scenario: str) -> dict[str, Any]:
@@ -46,6 +53,38 @@ def scenario_kwargs(scenario: str) -> dict[str, Any]:
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario={scenario!r} is not known: choose one of {SCENARIOS}")
     return {} if scenario == "nominal" else {"current": "random"}
+
+
+def algorithm_class(algo: str):
+    """The class of an algorithm name of :data:`ALGOS` (SB3's PPO, SAC, TD3, or :class:`agents.ppo_lag.PPOLag`)."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo={algo!r} is not known: choose one of {ALGOS}")
+    if algo == "ppo_lag":
+        from .ppo_lag import PPOLag
+
+        return PPOLag
+    import stable_baselines3 as sb3
+
+    return getattr(sb3, algo.upper())
+
+
+def _write_training_safety(logger, out: Path) -> dict:
+    """``training_safety.json``: episodes and steps that left K during training, and the cost rate."""
+    report = {
+        "training_steps": int(logger.steps), "training_episodes": int(logger.n_episodes),
+        "episodes_left_k": int(logger.episodes_left_k), "steps_left_k": int(logger.steps_left_k),
+        "training_cost": float(logger.total_cost),
+        "cost_rate": float(logger.total_cost / max(logger.steps, 1)),
+        "episode_violation_rate": float(logger.episodes_left_k / logger.n_episodes) if logger.n_episodes else None,
+    }
+    (out / "training_safety.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def read_training_safety(run: str | Path) -> dict | None:
+    """The ``training_safety.json`` of a run directory (None if the run has none)."""
+    path = Path(run) / "training_safety.json"
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def load_hyperparameters(algo: str, config: str | Path | None = None, overrides: dict | None = None) -> dict:
@@ -145,17 +184,20 @@ def _safety_logger(out: Path, every: int = 5000):
 
     class SafetyLogger(BaseCallback):
         """Logs episode cost, violation and success rates, time to goal, and the filter's intervention rate
-        to TensorBoard (``safety/*``) and, every ``every`` steps, to ``progress.csv`` (learning curves)."""
+        to TensorBoard (``safety/*``) and, every ``every`` steps, to ``progress.csv`` (learning curves, with
+        the Lagrange multiplier of ``ppo_lag``); counts the training's episodes and steps that left K."""
 
         def __init__(self):
             super().__init__()
             self.episodes: list[dict] = []
             self.interventions = 0
             self.steps = 0
+            self.n_episodes = self.episodes_left_k = self.steps_left_k = 0  # training-time safety
+            self.total_cost = 0.0
             self.next_row = 0
             self.csv = out / "progress.csv"
             self.csv.write_text("timesteps,ep_rew_mean,ep_cost_mean,violation_rate,success_rate,time_to_goal,"
-                                "intervention_rate\n")
+                                "intervention_rate,lambda\n")
 
         def _on_step(self) -> bool:
             for info in self.locals.get("infos", []):
@@ -163,7 +205,12 @@ def _safety_logger(out: Path, every: int = 5000):
                 if intervened is not None:
                     self.interventions += bool(intervened)
                 self.steps += 1
+                cost = float(info.get("cost", 0.0))  # 1.0 on a step that leaves K
+                self.total_cost += cost
+                self.steps_left_k += cost > 0
                 if "episode" in info:
+                    self.n_episodes += 1
+                    self.episodes_left_k += info.get("episode_violations", 0) > 0
                     self.episodes.append({k: info.get(k, np.nan) for k in INFO_KEYWORDS} | {"r": info["episode"]["r"]})
             return True
 
@@ -179,16 +226,17 @@ def _safety_logger(out: Path, every: int = 5000):
                 "time_to_goal": float(np.mean([e["time_to_goal"] for e in recent if np.isfinite(e["time_to_goal"])]
                                               or [np.nan])),
                 "intervention_rate": self.interventions / max(self.steps, 1),
+                "lambda": float(getattr(self.model, "lagrange_multiplier", np.nan)),
             }
             for key, value in stats.items():
-                if key != "ep_rew_mean" and np.isfinite(value):
+                if key not in ("ep_rew_mean", "lambda") and np.isfinite(value):
                     self.logger.record(f"safety/{key}", value)
             if self.num_timesteps >= self.next_row:
                 self.next_row = self.num_timesteps + every
                 with open(self.csv, "a") as f:
                     f.write(f"{self.num_timesteps}," + ",".join(f"{stats[k]:.6g}" for k in
                             ("ep_rew_mean", "ep_cost_mean", "violation_rate", "success_rate", "time_to_goal",
-                             "intervention_rate")) + "\n")
+                             "intervention_rate", "lambda")) + "\n")
 
     return SafetyLogger()
 
@@ -220,7 +268,7 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
 
     if learn_from not in ("nominal", "applied"):
         raise ValueError(f"learn_from={learn_from!r} is not known: choose 'nominal' or 'applied'")
-    if learn_from == "applied" and (algo == "ppo" or filter_kind == "none"):
+    if learn_from == "applied" and (algo in ON_POLICY or filter_kind == "none"):
         raise ValueError("learn_from='applied' needs an off-policy algorithm (sac, td3) behind a filter")
     hyper = load_hyperparameters(algo, config, hyperparams)
     n_envs = int(n_envs or hyper.get("n_envs", 1))
@@ -232,7 +280,7 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     policy, kwargs = _algorithm_kwargs(algo, hyper, env.action_space.shape[0])
     if learn_from == "applied":
         kwargs["replay_buffer_class"] = _applied_action_buffer()
-    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+    cls = algorithm_class(algo)
     model = cls(policy, env, seed=seed, device=device, verbose=verbose, tensorboard_log=str(out / "tb"), **kwargs)
     record = {
         "algo": algo, "filter": filter_kind, "seed": seed, "timesteps": timesteps, "n_envs": n_envs,
@@ -244,6 +292,7 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     }
     (out / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(record, default=str)), sort_keys=False))
     callbacks = [_safety_logger(out)]
+    safety = callbacks[0]
     if checkpoint_freq:
         callbacks.append(CheckpointCallback(max(1, checkpoint_freq // n_envs), str(out / "checkpoints"), "model"))
     start = time.perf_counter()
@@ -253,6 +302,7 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     model.save(out / "model.zip")
     record["train_seconds"] = elapsed
     record["steps_per_second"] = timesteps / elapsed
+    record["training_safety"] = _write_training_safety(safety, out)
     (out / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(record, default=str)), sort_keys=False))
     env.close()
     return out / "model.zip"

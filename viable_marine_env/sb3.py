@@ -66,6 +66,7 @@ class SB3VecEnv(VecEnv):
                 entry["terminal_observation"] = info["final_obs"][i]
                 entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 entry["is_success"] = bool(final["episode_success"][i])
+                entry["cost"] = float(final["cost"][i])  # the last step's, not the new episode's reset info (0)
                 for key in EPISODE_KEYS:
                     entry[key] = final[key][i].item()
         return obs, reward.astype(np.float32), done, infos
