@@ -42,6 +42,12 @@ def load_policy(spec: str, env, seed: int = 0):
         return RandomPolicy(seed)
     if spec == "adversarial":
         return AdversarialPolicy(env.unwrapped.config.sensor)
+    if spec == "reachability:basin_policy":  # the reachability work's policy (expects CaptureBasin.policy())
+        try:
+            from viable_marine_env.reachability import CaptureBasin
+        except ImportError:
+            raise ValueError("policy='reachability:basin_policy' needs viable_marine_env.reachability") from None
+        return CaptureBasin.from_env(env).policy()
     path = Path(spec)
     if path.suffix != ".zip":
         raise ValueError(f"policy={spec!r} is not known: a saved model (.zip) or one of {POLICY_KINDS}")
@@ -100,7 +106,8 @@ def summarize(results: EpisodeResults, dt: float) -> dict[str, Any]:
     reached = np.isfinite(results.time_to_goal) & results.success
     return {
         "episodes": int(len(results.violated)),
-        "success_rate": float(results.success.mean()),
+        "success_rate": float(results.success.mean()),  # reach-avoid (the env's episode_success)
+        "episode_cost": float(np.mean(results.episode_cost)) if results.episode_cost is not None else float("nan"),
         "violation_rate": float(results.violated.mean()),
         "mean_worst_constraint": float(np.mean(np.minimum(results.worst_constraint, 1.0))),
         "max_worst_constraint": float(results.worst_constraint.max()),

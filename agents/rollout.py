@@ -22,7 +22,7 @@ class EpisodeResults:
 
     violated: np.ndarray  # any integration step left K
     worst_constraint: np.ndarray  # max over the episode of max_j c_j
-    success: np.ndarray  # in G at the end
+    success: np.ndarray  # reach-avoid: in G at the end and never left K
     time_to_goal: np.ndarray  # first entry into G [s], inf if never
     episode_return: np.ndarray
     length: np.ndarray  # steps
@@ -32,6 +32,7 @@ class EpisodeResults:
     correction: np.ndarray  # mean norm of the filter's correction (physical units of the command)
     first_violated: np.ndarray  # index j of the constraint the episode left K by (0-based), -1 if none
     initial_states: np.ndarray
+    episode_cost: np.ndarray | None = None  # the env's episode cost (steps that left K)
     traces: dict[str, np.ndarray] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, np.ndarray]:
@@ -58,7 +59,7 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
     start_states = base.state
     active = np.ones(n, dtype=bool)
     results = {k: np.zeros(n) for k in ("worst_constraint", "episode_return", "length", "saturated_steps",
-                                         "interventions", "backups", "correction")}
+                                         "interventions", "backups", "correction", "episode_cost")}
     results["time_to_goal"] = np.full(n, np.inf)
     violated = np.zeros(n, dtype=bool)
     success = np.zeros(n, dtype=bool)
@@ -103,6 +104,7 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
             results["worst_constraint"][done] = info["episode_max_constraint"][done]
             results["time_to_goal"][done] = info["time_to_goal"][done]
             results["saturated_steps"][done] = info["episode_saturated_steps"][done]
+            results["episode_cost"][done] = info["episode_cost"][done]
             active &= ~done
         bar.update(1)
         if not active.any():
@@ -114,5 +116,5 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
         time_to_goal=results["time_to_goal"], episode_return=results["episode_return"], length=results["length"],
         saturated_steps=results["saturated_steps"], interventions=results["interventions"],
         backups=results["backups"], correction=results["correction"] / length, first_violated=first_violated,
-        initial_states=start_states,
+        initial_states=start_states, episode_cost=results["episode_cost"],
         traces={k: np.array(v) for k, v in traces.items()})

@@ -38,7 +38,22 @@ import yaml
 ALGOS = ("ppo", "sac", "td3", "ppo_lag")
 ON_POLICY = ("ppo", "ppo_lag")
 FILTERS = ("none", "qp", "switching")
-SCENARIOS = ("nominal", "current")
+#: the benchmark's scenarios: name -> env arguments. Adding one is one entry (see _register_scenarios).
+SCENARIO_KWARGS: dict[str, dict[str, Any]] = {"nominal": {}, "current": {"current": "random"}}
+
+
+def _register_scenarios() -> None:
+    """Scenarios that need an env feature which may not be there yet: registered when the env takes it."""
+    import inspect
+
+    from viable_marine_env.env import EnvConfig
+
+    if "uncertainty" in inspect.signature(EnvConfig.__init__).parameters:  # the robustness work's argument
+        SCENARIO_KWARGS.setdefault("realistic", {"uncertainty": "realistic"})
+
+
+_register_scenarios()
+SCENARIOS = tuple(SCENARIO_KWARGS)
 VEC_ENVS = ("native", "subproc", "dummy")
 CONFIG_DIR = Path(__file__).parent / "configs"
 ENV_ID = "ViableMarine-v0"
@@ -49,10 +64,11 @@ __all__ = ["train", "load_hyperparameters", "make_training_env", "scenario_kwarg
 
 
 def scenario_kwargs(scenario: str) -> dict[str, Any]:
-    """Env arguments of a benchmark scenario: still water, or a drifting current (the paper's class)."""
-    if scenario not in SCENARIOS:
-        raise ValueError(f"scenario={scenario!r} is not known: choose one of {SCENARIOS}")
-    return {} if scenario == "nominal" else {"current": "random"}
+    """Env arguments of a benchmark scenario: still water, a drifting current (the paper's class), and the
+    ones registered in :data:`SCENARIO_KWARGS`."""
+    if scenario not in SCENARIO_KWARGS:
+        raise ValueError(f"scenario={scenario!r} is not known: choose one of {tuple(SCENARIO_KWARGS)}")
+    return dict(SCENARIO_KWARGS[scenario])
 
 
 def algorithm_class(algo: str):

@@ -37,8 +37,9 @@ def test_sb3_vector_envs_and_the_current_scenario(tmp_path, vec_env):
                  hyperparams={"n_steps": 64, "batch_size": 64, "n_epochs": 1}, out=tmp_path / vec_env,
                  env_kwargs={"horizon": 1.0})
     assert path.is_file()
-    rows = (tmp_path / vec_env / "progress.csv").read_text().splitlines()
-    assert len(rows) >= 2 and float(rows[1].split(",")[-1]) > 0  # the filter's intervention rate was logged
+    rows = list(csv.DictReader(open(tmp_path / vec_env / "progress.csv")))
+    assert len(rows) >= 1 and float(rows[0]["intervention_rate"]) > 0  # the filter's intervention rate was logged
+    assert json.loads((tmp_path / vec_env / "training_safety.json").read_text())["episodes_left_k"] == 0
 
 
 def test_learning_from_the_applied_action_fills_the_replay_buffer_with_it(tmp_path):
@@ -95,7 +96,7 @@ def test_analytic_policies_load_from_their_names():
 
 
 def test_quick_benchmark_table_has_every_column(tmp_path):
-    table = run_benchmark(tmp_path, quick=True, workers=2, timesteps={"ppo": 20_000}, episodes=4,
+    table = run_benchmark(tmp_path, quick=True, workers=2, timesteps={"ppo": 16_384, "ppo_lag": 16_384}, episodes=4,
                           scenarios=("nominal",))
     header = (tmp_path / "table.md").read_text().splitlines()[0]
     for _, words in COLUMNS:
@@ -103,7 +104,8 @@ def test_quick_benchmark_table_has_every_column(tmp_path):
     labels = {row["policy"] for row in table}
     assert {"convergent law (17)", "switching law (26), the paper's filter", "convergent law + QP filter",
             "PPO trained without filter", "PPO trained with QP filter",
-            "PPO trained without, deployed with QP filter"} == labels
+            "PPO trained without, deployed with QP filter", "PPO-Lagrangian trained without filter",
+            "PPO-Lagrangian trained without, deployed with QP filter"} == labels
     rows = list(csv.DictReader(open(tmp_path / "table.csv")))
     assert len(rows) == len(table) and "success_rate_std" in rows[0]
     data = json.loads((tmp_path / "table.json").read_text())
@@ -113,6 +115,19 @@ def test_quick_benchmark_table_has_every_column(tmp_path):
     filtered = [row for row in table if "QP filter" in row["policy"]]
     assert all(row["violation_rate"] == 0.0 for row in filtered)
     assert "training compute of the grid, summed over runs" in (tmp_path / "table.md").read_text()
+    assert "cost limit d = 0.05" in (tmp_path / "table.md").read_text()
+    # training-time safety: the reference rows have none ("-"), behind the filter no training episode left K
+    by_label = {row["policy"]: row for row in table}
+    assert not np.isfinite(by_label["switching law (26), the paper's filter"]["train_episodes_left_k"])
+    assert "| - | - | - |" in (tmp_path / "table.md").read_text()
+    assert by_label["PPO trained with QP filter"]["train_episodes_left_k"] == 0
+    for label in ("PPO trained without filter", "PPO-Lagrangian trained without filter"):
+        assert by_label[label]["train_episodes_left_k"] > 0  # learning without the filter leaves K
+    # resumed: nothing is trained or evaluated again
+    run_benchmark(tmp_path, quick=True, timesteps={"ppo": 16_384, "ppo_lag": 16_384}, episodes=4,
+                  scenarios=("nominal",))
+    meta = json.loads((tmp_path / "table.json").read_text())["meta"]
+    assert meta["trained"] == 0 and meta["evaluated"] == 0
 
     from scripts.benchmark_starts import main as starts_main
 
@@ -137,8 +152,29 @@ def test_rl_zoo3_trains_with_the_shipped_hyperparameters(tmp_path):
 def test_benchmark_fans_out_over_ray_with_the_same_jobs(tmp_path):
     ray = pytest.importorskip("ray")
     try:
-        table = run_benchmark(tmp_path, quick=True, use_ray=True, timesteps={"ppo": 20_000}, episodes=4,
+        table = run_benchmark(tmp_path, quick=True, use_ray=True, timesteps={"ppo": 16_384, "ppo_lag": 16_384}, episodes=4,
                               scenarios=("nominal",))
     finally:
         ray.shutdown()
-    assert len(table) == 6 and (tmp_path / "table.md").is_file()
+    assert len(table) == 8 and (tmp_path / "table.md").is_file()
+
+
+def test_ppo_lagrangian_trains_from_the_cli_and_records_training_safety(tmp_path):
+    """Episodes end on leaving K (cost 1 on that step): the episodes and steps that left K and the training
+    cost agree, and the cost rate is their ratio to the training steps; lambda is logged; the model loads."""
+    out = tmp_path / "lag"
+    train_main(["--algo", "ppo_lag", "--timesteps", "2048", "--n-envs", "8", "--out", str(out), "--hyperparams",
+                "n_steps=128", "batch_size=256", "n_epochs=1"])
+    report = json.loads((out / "training_safety.json").read_text())
+    assert report["training_steps"] == 2048 and report["training_episodes"] > 0
+    assert report["episodes_left_k"] == report["steps_left_k"] == report["training_cost"] > 0
+    assert report["cost_rate"] == pytest.approx(report["training_cost"] / 2048)
+    assert "lambda" in next(csv.DictReader(open(out / "progress.csv")))
+    from agents.ppo_lag import PPOLag
+
+    assert PPOLag.load(out / "model.zip").lagrange_multiplier > 0  # early policies leave K more often than d
+    import yaml
+
+    assert yaml.safe_load((out / "config.yaml").read_text())["training_safety"] == report
+    results, summary = evaluate(str(out / "model.zip"), "qp", "nominal", episodes=2, seed=0)
+    assert summary["violation_rate"] == 0.0 and summary["episode_cost"] == 0.0
