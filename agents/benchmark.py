@@ -148,11 +148,12 @@ ROW_HOOKS = [_reachability_rows]
 
 def build_grid(out: Path, quick: bool = False, algos=("ppo", "sac", "ppo_lag"), seeds=(0, 1, 2),
                scenarios=("nominal", "current"), timesteps: dict | None = None,
-               episodes: int | None = None) -> tuple[list[TrainJob], list[EvalJob]]:
+               episodes: int | None = None, algo_seeds: dict | None = None) -> tuple[list[TrainJob], list[EvalJob]]:
     """The training and evaluation jobs of the grid (``quick``: PPO and PPO-Lagrangian, one seed, short
-    trainings)."""
+    trainings). ``algo_seeds`` overrides ``seeds`` per algorithm (e.g. ``{"sac": (0, 1, 2)}``: SAC's
+    trainings are 8x PPO's, see docs/benchmark.md)."""
     if quick:
-        algos, seeds, scenarios = ("ppo", "ppo_lag"), (0,), tuple(scenarios)
+        algos, seeds, scenarios, algo_seeds = ("ppo", "ppo_lag"), (0,), tuple(scenarios), {}
         timesteps = {"ppo": 150_000, "ppo_lag": 150_000, **(timesteps or {})}
         episodes = episodes or 50
     timesteps = {"ppo": 1_000_000, "ppo_lag": 1_000_000, "sac": 300_000, "td3": 300_000, **(timesteps or {})}
@@ -164,7 +165,7 @@ def build_grid(out: Path, quick: bool = False, algos=("ppo", "sac", "ppo_lag"), 
             evals += hook(scenario, episodes)
         for algo in algos:
             name, modes = LEARNED[algo]
-            for seed in seeds:
+            for seed in (algo_seeds or {}).get(algo, seeds):
                 runs = {}
                 for flt in modes:
                     run = out / "runs" / f"{algo}_{flt}_{scenario}_s{seed}"
@@ -520,12 +521,19 @@ def run_benchmark(out: Path, quick: bool = False, workers: int = 1, use_ray: boo
 
 DEFAULT_ALGOS = ("ppo", "sac", "ppo_lag")
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
+DEFAULT_ALGO_SEEDS = {"sac": (0, 1, 2)}  # SAC's runs are ~8x PPO's: 3 seeds keep the grid in ~2.5 h
 
 
-def _estimate_from(args, timesteps: dict) -> dict[str, Any]:
+def _estimate_from(args, timesteps: dict, algo_seeds: dict) -> dict[str, Any]:
     """``--estimate``: the grid of the other arguments, timed from the runs and evaluations of earlier outputs."""
     runs = [run for results in args.estimate for run in sorted((results / "runs").glob("*"))]
     rates = measure_run_times(runs)
+    for item in args.steps_per_second:
+        key, _, value = item.partition("=")
+        algo, _, flt = key.partition("/")
+        if not value or not flt:
+            raise SystemExit(f"--steps-per-second entries are algo/filter=N, got {item!r}")
+        rates[(algo, flt)] = float(value)
     per_episode = []
     for results in args.estimate:
         for path in (results / "evals").glob("*.json"):
@@ -533,7 +541,8 @@ def _estimate_from(args, timesteps: dict) -> dict[str, Any]:
             if row.get("eval_seconds") and row.get("episodes"):
                 per_episode.append(row["eval_seconds"] / row["episodes"])
     trains, evals = build_grid(args.out, args.quick, algos=tuple(args.algos), seeds=tuple(args.seeds),
-                               scenarios=tuple(args.scenarios), timesteps=timesteps, episodes=args.episodes)
+                               scenarios=tuple(args.scenarios), timesteps=timesteps, episodes=args.episodes,
+                               algo_seeds=algo_seeds)
     estimate = estimate_wall_time(trains, evals, args.workers, rates,
                                   float(np.max(per_episode)) if per_episode else 0.05)
     return {**estimate, "steps_per_second": {f"{a}/{f}": r for (a, f), r in sorted(rates.items())},
@@ -556,12 +565,17 @@ def main(argv=None) -> None:
     parser.add_argument("--ray-address", default=None, help="address of an existing Ray cluster")
     parser.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGOS), choices=list(ALGOS))
     parser.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS))
+    parser.add_argument("--algo-seeds", nargs="*", default=[f"{a}={','.join(map(str, s))}" for a, s in
+                                                            DEFAULT_ALGO_SEEDS.items()],
+                        help="per-algorithm seeds overriding --seeds, e.g. sac=0,1,2 (default); none: --algo-seeds")
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
     parser.add_argument("--timesteps", nargs="*", default=[], help="per algorithm, e.g. ppo=1000000 sac=300000")
     parser.add_argument("--episodes", type=int, default=None, help="evaluation episodes per row and seed")
     parser.add_argument("--estimate", nargs="+", type=Path, default=None, metavar="RESULTS",
                         help="print the grid's wall time from the runs and evaluations measured in these benchmark "
                              "outputs (e.g. results/quick) instead of running it")
+    parser.add_argument("--steps-per-second", nargs="*", default=[], metavar="ALGO/FILTER=N",
+                        help="with --estimate: throughputs to use instead of the measured ones, e.g. sac/none=448")
     args = parser.parse_args(argv)
     timesteps = {}
     for item in args.timesteps:
@@ -572,12 +586,18 @@ def main(argv=None) -> None:
     if args.workers < 1:
         raise SystemExit("--workers must be >= 1")
     command = "python -m agents.benchmark " + " ".join(sys.argv[1:] if argv is None else argv)
+    algo_seeds = {}
+    for item in args.algo_seeds:
+        algo, _, value = item.partition("=")
+        if algo not in ALGOS or not value:
+            raise SystemExit(f"--algo-seeds entries are algo=s1,s2,... with algo one of {ALGOS}, got {item!r}")
+        algo_seeds[algo] = tuple(int(v) for v in value.split(","))
     if args.estimate:
-        print(json.dumps(_estimate_from(args, timesteps), indent=2))
+        print(json.dumps(_estimate_from(args, timesteps, algo_seeds), indent=2))
         return
     table = run_benchmark(args.out, args.quick, args.workers, args.ray, args.ray_address, command.strip(),
                           algos=tuple(args.algos), seeds=tuple(args.seeds), scenarios=tuple(args.scenarios),
-                          timesteps=timesteps, episodes=args.episodes)
+                          timesteps=timesteps, episodes=args.episodes, algo_seeds=algo_seeds)
     print((args.out / "table.md").read_text())
     del table
 
