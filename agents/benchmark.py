@@ -309,6 +309,7 @@ def _learning_curves(trains: list[TrainJob], out: Path, cost_limit: float | None
     panels = (("ep_rew_mean", "episode return"), ("ep_cost_mean", "episode cost (share leaving K)"),
               ("lambda", "Lagrange multiplier lambda"))
     fig, axes = plt.subplots(3, len(scenarios), figsize=(6 * len(scenarios), 10), squeeze=False)
+    colors = {key: f"C{i}" for i, key in enumerate(sorted({(a, f) for a, f, _ in groups}))}  # one per policy
     for col, scenario in enumerate(scenarios):
         for (algo, flt, sc), frames in sorted(groups.items()):
             if sc != scenario:
@@ -320,7 +321,7 @@ def _learning_curves(trains: list[TrainJob], out: Path, cost_limit: float | None
                 grid = np.linspace(0, min(f["timesteps"].max() for f in frames), 60)
                 curves = np.array([np.interp(grid, f["timesteps"], f[key]) for f in frames])
                 ax = axes[row, col]
-                line, = ax.plot(grid, curves.mean(0), label=label)
+                line, = ax.plot(grid, curves.mean(0), label=label, color=colors[algo, flt])
                 ax.fill_between(grid, curves.mean(0) - curves.std(0), curves.mean(0) + curves.std(0),
                                 color=line.get_color(), alpha=0.2)
                 ax.set_xlabel("timesteps")
@@ -354,7 +355,7 @@ def _success_vs_violation(rows: list[dict], out: Path) -> None:
     ax.set_ylabel("reach-avoid success rate")
     ax.set_xlim(-0.03, 1.03)
     ax.set_ylim(-0.03, 1.03)
-    ax.legend(fontsize=7, loc="center right")
+    ax.legend(fontsize=7, loc="upper right")  # the corners the rows rarely reach
     ax.set_title("Success vs violation per policy and seed ("
                  + ", ".join(f"{markers[k % len(markers)]} {sc}" for k, sc in enumerate(scenarios)) + ")")
     _save(plt, fig, out / "success_vs_violation.png", dpi=110)
