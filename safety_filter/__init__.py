@@ -9,6 +9,8 @@ from .filters import QPSafetyFilter, SwitchingFilter
 from .qp import FilterStatus
 from .model import ConstraintModel, MarineConstraintModel, Rows
 from .wrappers import SafetyFilterWrapper, VectorSafetyFilterWrapper
+from .registry import FILTERS, make_filter, wrap_with_filter
 
 __all__ = ["QPSafetyFilter", "SwitchingFilter", "SafetyFilterWrapper", "VectorSafetyFilterWrapper",
-           "ConstraintModel", "MarineConstraintModel", "Rows", "FilterStatus"]
+           "ConstraintModel", "MarineConstraintModel", "Rows", "FilterStatus", "FILTERS", "make_filter",
+           "wrap_with_filter"]

@@ -1,114 +1,132 @@
-"""Monte-Carlo viability of the safety filters (issue 4, SPEC §7): full dynamics, real control period.
+"""Monte-Carlo viability of the safety filters: full dynamics, real control period, violations on the true state.
 
     python -m scripts.monte_carlo_filter --episodes 10000 --out results/filter_mc
+    python -m scripts.monte_carlo_filter --campaign robust --out results/filter_mc_robust
 
-For each command source (random commands, an adversary that always pushes toward the nearest
-boundary, the paper's plain convergent law), in still water and under an unknown current at
-``delta_max = 0.05 m/s`` whose direction drifts (any direction), and for each filter (QP, the
-paper's switching law, none; and, with ``--filters``, ablations of the QP filter: ``qp-no-lag``,
-``qp-no-margin``, ``qp-constant-margin``): ``--episodes`` seeded episodes from states uniform over K (margin
-0.05), 30 s each at dt = 0.05 s, violations checked at every RK4 substep. Reports the violating
-episodes, the worst ``max_j c_j``, the intervention and backup rates; writes ``table.md`` and
-``table.json`` into ``--out``. The test suite runs the same function on 300 episodes.
+``--campaign nominal`` (the default): for each command source (random commands, an adversary that always
+pushes toward the nearest boundary, the paper's plain convergent law), in still water and under an unknown
+current at ``delta_max = 0.05 m/s`` whose direction drifts (any direction), and for each filter (QP, the
+paper's switching law, none; with ``--filters``, the ablations of :data:`safety_filter.FILTERS`):
+``--episodes`` seeded episodes from states uniform over K (margin 0.05), 30 s each at dt = 0.05 s.
+
+``--campaign robust``: the QP filter told the declared sets of ``uncertainty="realistic"`` (coefficients
+within 20%, thrusters at 80-100%, the state estimate off by up to 2 cm, 2 deg, 0.02 m/s, 0.02 rad/s) while
+the simulated vehicle is each plant of :func:`viable_marine_env.uncertainty.named_plants` and the estimate's
+error is none, uniform or a drifting bias within the bounds (and Gaussian, a stress mode outside the bounds,
+reported only), in still water or under the drifting current, for each command source.
+``--episodes`` per cell for the uniform-error and random-plant cells (but the Gaussian ones),
+``--episodes-other`` for the rest.
+
+Reports the violating episodes, the worst ``max_j c_j`` of the true state, the intervention and backup rates
+and the reach-avoid success; writes ``table.md`` and ``table.json`` into ``--out``. The test suite runs the
+same function (:func:`agents.campaign.run_cell`) on small budgets.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
+from agents.campaign import COMMANDS, run_cell
+from safety_filter import FILTERS
+from viable_marine_env import VehicleParams
+from viable_marine_env.uncertainty import REALISTIC_MEASUREMENT_ERROR, REALISTIC_UNCERTAINTY, named_plants
 
-from agents.analytic import ConvergentController
-from agents.policies import AdversarialPolicy, RandomPolicy
-from agents.rollout import run_episodes
-from safety_filter import QPSafetyFilter, SwitchingFilter, VectorSafetyFilterWrapper
-from viable_marine_env import ViableMarineVectorEnv
-from viable_marine_env.currents import GaussMarkovCurrent
-from viable_marine_env.viability import sample_viable_states
+from ._report import first_violated_text, write_report
 
-from ._report import first_violated_counts, first_violated_text, write_report
-
-POLICIES = ("random", "adversarial", "convergent")
-FILTERS = ("qp", "switching", "none")
-#: ablations of the QP filter (--filters): no lag model (the paper's first-order rows on the command),
-#: no sampled-data tightening, the constant part of the tightening only
-ABLATIONS = {"qp-no-lag": {"lag": False}, "qp-no-margin": {"sampled_data_margin": 0.0, "sampled_data_scale": 0.0},
-             "qp-constant-margin": {"sampled_data_scale": 0.0}}
-CURRENTS = ("nominal", "drifting")
+NOMINAL_FILTERS = ("qp", "switching", "none")
+CURRENTS = {"nominal": None, "drifting": "drifting"}
+MEASUREMENTS = ("none", "uniform", "bias", "gaussian")
 
 
-def drifting_current(delta_max: float = 0.05) -> GaussMarkovCurrent:
-    """An unknown current at delta_max whose direction starts anywhere and drifts (a random walk)."""
-    return GaussMarkovCurrent(delta_max=delta_max, speed_range=(delta_max, delta_max), speed_sigma=0.0,
-                              direction_range=(0.0, 2 * math.pi), direction_sigma=0.3)
+def _print(row: dict, label: str) -> None:
+    print(f"{label} violating {row['violating_episodes']:5d}/{row['episodes']}  worst c_j {row['worst_constraint']:+.4g}"
+          f"  interventions {row['intervention_rate']:.3f}  backups {row['backup_rate']:.5f}"
+          f"  success {row['success_rate']:.3f}  first violated {row['first_violated']}", flush=True)
 
 
-def run_cell(policy: str, current: str, flt: str, episodes: int, seed: int = 7, batch: int = 5000) -> dict:
-    """One cell of the campaign; episodes run in batches of ``batch`` sub-envs."""
-    out = {"policy": policy, "current": current, "filter": flt, "episodes": episodes}
-    starts = sample_viable_states(episodes, seed, margin=0.05)
-    parts = []
-    for k in range(0, episodes, batch):
-        chunk = starts[k:k + batch]
-        base = ViableMarineVectorEnv(len(chunk), current=None if current == "nominal" else drifting_current(),
-                                     horizon=30.0)
-        env = base
-        if flt == "qp" or flt in ABLATIONS:
-            env = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base, **ABLATIONS.get(flt, {})))
-        elif flt == "switching":
-            env = VectorSafetyFilterWrapper(base, SwitchingFilter.from_env(base))
-        commands = {"random": RandomPolicy(seed + k), "adversarial": AdversarialPolicy(),
-                    "convergent": ConvergentController.from_env(base)}[policy]
-        parts.append(run_episodes(env, commands, chunk, seed=seed + k))
-    violated = np.concatenate([p.violated for p in parts])
-    worst = np.concatenate([p.worst_constraint for p in parts])
-    steps = sum(p.length.sum() for p in parts)
-    out.update(
-        violating_episodes=int(violated.sum()),
-        violation_rate=float(violated.mean()),
-        worst_constraint=float(worst.max()),
-        median_worst_constraint=float(np.median(worst)),
-        intervention_rate=float(sum(p.interventions.sum() for p in parts) / steps),
-        backup_rate=float(sum(p.backups.sum() for p in parts) / steps),
-        success_rate=float(np.concatenate([p.success for p in parts]).mean()),
-        first_violated=first_violated_counts(np.concatenate([p.first_violated for p in parts])),
-    )
-    return out
+def nominal_campaign(args) -> tuple[list[dict], list[str], list[str], str]:
+    rows = []
+    for flt in args.filters:
+        for current, spec in CURRENTS.items():
+            for commands in COMMANDS:
+                t = time.perf_counter()
+                row = run_cell(commands, flt, args.episodes, {"current": spec}, seed=args.seed)
+                row.update(current=current, seconds=time.perf_counter() - t)
+                rows.append(row)
+                _print(row, f"{flt:18s} {current:8s} {commands:11s}")
+    header = ["Filter", "Current", "Commands", "Violating episodes", "Worst max_j c_j", "Intervention rate (steps)",
+              "Backup rate (steps)", "Reach-avoid success", "Constraint first violated"]
+    lines = [f"| {r['filter']} | {r['current']} | {r['commands']} | {r['violating_episodes']} / {r['episodes']} | "
+             f"{r['worst_constraint']:+.4g} | {r['intervention_rate']:.3f} | {r['backup_rate']:.5f} | "
+             f"{r['success_rate']:.3f} | {first_violated_text(r['first_violated'])} |" for r in rows]
+    notes = ("Starts: sample_viable_states(episodes, seed, margin=0.05), at rest; 30 s at dt = 0.05 s; violations "
+             "checked at every RK4 substep; 'drifting': an unknown current of speed 0.05 m/s, any direction, drifting.")
+    return rows, header, lines, notes
+
+
+def robust_campaign(args) -> tuple[list[dict], list[str], list[str], str]:
+    model = VehicleParams()
+    plants = named_plants(model, REALISTIC_UNCERTAINTY)
+    rows = []
+    for plant_name in args.plants:
+        plant = plants[plant_name]
+        for measurement in args.measurements:
+            error = None if measurement == "none" else replace(REALISTIC_MEASUREMENT_ERROR, kind=measurement)
+            for current, spec in CURRENTS.items():
+                # the filter is told the declared sets; the simulation draws one plant and one error kind
+                declared = {"model_uncertainty": REALISTIC_UNCERTAINTY, "measurement_error": REALISTIC_MEASUREMENT_ERROR,
+                            "current": spec}
+                simulated = {"plant": plant, "model_uncertainty": REALISTIC_UNCERTAINTY, "measurement_error": error,
+                             "current": spec}
+                many = measurement == "uniform" or (plant_name == "random" and measurement != "gaussian")
+                episodes = args.episodes if many else args.episodes_other
+                for commands in COMMANDS:
+                    t = time.perf_counter()
+                    row = run_cell(commands, args.filter, episodes, simulated, declared, seed=args.seed)
+                    row.update(plant=plant_name, measurement=measurement, current=current,
+                               within_bounds=measurement != "gaussian", seconds=time.perf_counter() - t)
+                    rows.append(row)
+                    _print(row, f"{plant_name:22s} {measurement:8s} {current:8s} {commands:11s}")
+    header = ["Plant", "Measurement error", "Current", "Commands", "Violating episodes", "Worst max_j c_j (true state)",
+              "Intervention rate (steps)", "Backup rate (steps)", "Reach-avoid success"]
+    lines = [f"| {r['plant']} | {r['measurement']}{'' if r['within_bounds'] else ' (outside the bounds)'} | "
+             f"{r['current']} | {r['commands']} | {r['violating_episodes']} / {r['episodes']} | "
+             f"{r['worst_constraint']:+.4g} | {r['intervention_rate']:.3f} | {r['backup_rate']:.4f} | "
+             f"{r['success_rate']:.3f} |" for r in rows]
+    inside = [r for r in rows if r["within_bounds"]]
+    notes = (f"Filter '{args.filter}' told uncertainty='realistic' (coefficients within 20%, thrusters 80-100%, estimate "
+             "within 2 cm, 2 deg, 0.02 m/s, 0.02 rad/s) and the cell's current; the simulated plant and error as in "
+             "the row. Starts: sample_viable_states(episodes, seed, margin=0.05), at rest; 30 s at dt = 0.05 s; "
+             "violations of the true state checked at every RK4 substep. Cells within the declared bounds: "
+             f"{sum(r['violating_episodes'] for r in inside)} violating episodes in {sum(r['episodes'] for r in inside)}.")
+    return rows, header, lines, notes
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--campaign", choices=("nominal", "robust"), default="nominal")
     parser.add_argument("--episodes", type=int, default=10_000)
+    parser.add_argument("--episodes-other", type=int, default=2_000,
+                        help="robust campaign: episodes of the cells without uniform error or random plant")
     parser.add_argument("--seed", type=int, default=7)
-    parser.add_argument("--filters", nargs="+", default=list(FILTERS), choices=list(FILTERS) + list(ABLATIONS))
-    parser.add_argument("--out", type=Path, default=Path("results/filter_mc"))
+    parser.add_argument("--filters", nargs="+", default=list(NOMINAL_FILTERS), choices=sorted(FILTERS))
+    parser.add_argument("--filter", default="qp", choices=sorted(FILTERS), help="robust campaign: the filter")
+    parser.add_argument("--plants", nargs="+", default=list(named_plants(VehicleParams(), REALISTIC_UNCERTAINTY)),
+                        choices=list(named_plants(VehicleParams(), REALISTIC_UNCERTAINTY)))
+    parser.add_argument("--measurements", nargs="+", default=list(MEASUREMENTS), choices=MEASUREMENTS)
+    parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    if args.episodes < 1 or args.episodes_other < 1:
+        parser.error("--episodes and --episodes-other must be >= 1")
+    out = args.out or Path("results/filter_mc" if args.campaign == "nominal" else "results/filter_mc_robust")
     start = time.perf_counter()
-    for flt in args.filters:
-        for current in CURRENTS:
-            for policy in POLICIES:
-                t = time.perf_counter()
-                row = run_cell(policy, current, flt, args.episodes, args.seed)
-                row["seconds"] = time.perf_counter() - t
-                rows.append(row)
-                print(f"{flt:9s} {current:8s} {policy:11s} violating {row['violating_episodes']:5d}/{args.episodes}"
-                      f"  worst c_j {row['worst_constraint']:+.4g}  interventions {row['intervention_rate']:.3f}"
-                      f"  backups {row['backup_rate']:.5f}  first violated {row['first_violated']}", flush=True)
-    wall = time.perf_counter() - start
-    header = ["Filter", "Current", "Commands", "Violating episodes", "Worst max_j c_j", "Intervention rate (steps)",
-              "Backup rate (steps)", "Constraint first violated"]
-    lines = [f"| {r['filter']} | {r['current']} | {r['policy']} | {r['violating_episodes']} / {r['episodes']} | "
-             f"{r['worst_constraint']:+.4g} | {r['intervention_rate']:.3f} | {r['backup_rate']:.5f} | "
-             f"{first_violated_text(r['first_violated'])} |" for r in rows]
-    notes = ("Starts: sample_viable_states(episodes, seed, margin=0.05), at rest; 30 s at dt = 0.05 s; violations "
-             "checked at every RK4 substep; 'drifting': an unknown current of speed 0.05 m/s, any direction, drifting.")
-    print(write_report(args.out, "monte_carlo_filter", header, lines, notes, {"rows": rows, "wall_seconds": wall},
-                       argv))
+    rows, header, lines, notes = (nominal_campaign if args.campaign == "nominal" else robust_campaign)(args)
+    print(write_report(out, "monte_carlo_filter", header, lines, notes,
+                       {"rows": rows, "wall_seconds": time.perf_counter() - start}, argv))
+
 
 if __name__ == "__main__":
     main()

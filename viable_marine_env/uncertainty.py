@@ -30,7 +30,7 @@ import numpy as np
 
 from .params import VehicleParams
 
-__all__ = ["ModelUncertainty", "MeasurementError", "MASS_FIELDS", "DAMPING_FIELDS", "PLANT_FIELDS",
+__all__ = ["ModelUncertainty", "MeasurementError", "MASS_FIELDS", "DAMPING_FIELDS", "PLANT_FIELDS", "named_plants",
            "plant_vector", "REALISTIC_UNCERTAINTY", "REALISTIC_MEASUREMENT_ERROR"]
 
 MASS_FIELDS = ("m11", "m22", "m33")
@@ -233,3 +233,36 @@ def plant_vector(plant: VehicleParams) -> np.ndarray:
 
 
 assert [f.name for f in fields(MeasurementError)][:5] == list(_ERROR_FIELDS)
+
+
+def named_plants(model: VehicleParams, uncertainty: ModelUncertainty) -> dict[str, VehicleParams | str]:
+    """The plants the robustness campaigns try, at the corners of ``uncertainty`` around ``model``:
+
+    - ``nominal``: the model itself; ``random``: a plant drawn per episode;
+    - ``all_low``: every inertia and drag coefficient at its low end, both thrusters at the lowest efficiency;
+    - ``all_high``: every coefficient high, thrusters at their highest efficiency;
+    - ``mass_high_damping_low`` (heavy, slippery, weak thrusters: the slowest to stop) and
+      ``mass_low_damping_high`` (light, draggy, strong thrusters);
+    - ``yaw_damping_low``: N_r and N_rr alone at their low end (the case that ran away with (18)).
+    """
+    bounds = dict(uncertainty.mass + uncertainty.damping)
+    low, high = uncertainty.thrust
+
+    def scaled(mass_sign: float, damping_sign: float, efficiency: float, names=None) -> VehicleParams:
+        values = {}
+        for name in MASS_FIELDS + DAMPING_FIELDS:
+            if names is not None and name not in names:
+                continue
+            sign = mass_sign if name in MASS_FIELDS else damping_sign
+            values[name] = getattr(model, name) * (1.0 + sign * bounds[name])
+        return replace(model, thrust_efficiency=(efficiency, efficiency), **values)
+
+    return {
+        "nominal": model,
+        "all_low": scaled(-1.0, -1.0, low),
+        "all_high": scaled(1.0, 1.0, high),
+        "mass_high_damping_low": scaled(1.0, -1.0, low),
+        "mass_low_damping_high": scaled(-1.0, 1.0, high),
+        "yaw_damping_low": replace(scaled(0.0, -1.0, 1.0, names=("N_r", "N_rr")), thrust_efficiency=(1.0, 1.0)),
+        "random": "random",
+    }
