@@ -236,6 +236,20 @@ class QPSafetyFilter:
             self._fused = _make_fused(rows_kernel, solve_kernel) if usable else None
         return self._fused
 
+    def feasibility(self, states) -> np.ndarray:
+        """The least violation of the rows at each state (normalised command units): 0 where some command
+        in the box meets every row, > 0 where none does (there the filter can only run its backup).
+
+        This says *which* states a declared set leaves without a safe command, e.g.
+        ``flt.feasibility(sample_viable_states(10_000, 0))`` for the share of K at rest.
+
+        :param states: ``(N, 6)`` (estimated) states
+        """
+        s = np.atleast_2d(np.asarray(states, dtype=float))
+        rows = self.model.rows(s)
+        t_star, _ = least_violation(rows.A, rows.b, self.model.command_low, self.model.command_high)
+        return np.maximum(t_star, 0.0)
+
     def _backup(self, states, rows, mask, w_ref):
         sub_A, sub_b = rows.A[mask], rows.b[mask]
         low, high = self.model.command_low, self.model.command_high

@@ -347,8 +347,8 @@ def _compiled_rows(key: tuple):
     change over the box of states around the estimate: for each component ``k`` of the state, the row is
     evaluated at ``s +- radius_k e_k`` and the worst growth of ``A w - b`` over the command box, ``|dA_u|
     u_max + |dA_r| r_max - db``, is added up over the components (first order in the radii, with the
-    curvature along each axis; the Monte-Carlo campaigns check the rest). The perturbed headings are kept
-    inside the domain, where the true heading is. The domain row's value is raised by ``domain_margin``'s
+    curvature along each axis; the Monte-Carlo campaigns check the rest). With the paper's forms the perturbed
+    headings are kept inside the domain, off the poles of tan (the bounded forms have none). The domain row's value is raised by ``domain_margin``'s
     worth (see :class:`MarineConstraintModel`).
     """
     ops = _ops.compiled_scalar_ops()
@@ -431,7 +431,7 @@ def _compiled_rows(key: tuple):
                     for m in range(6):
                         s_p[m] = S[i, m]
                     s_p[k] += sign * radii[k]
-                    if k == 2:
+                    if k == 2 and not bounded:  # the paper's forms: stay off the poles, where the truth is not
                         s_p[2] = min(max(s_p[2], -psi_edge), psi_edge)
                     one(s_p, A_p, b_p, val_p, bar_p, 0)
                     for j in range(J):
