@@ -386,7 +386,7 @@ def _trajectories(evals: list[EvalJob], out: Path) -> None:
     for ax, label in zip(axes.ravel(), wanted):
         job = picks[label]
         base = ViableMarineVectorEnv(len(starts))
-        env = base if job.filter_kind == "none" else VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base))
+        env = wrap_with_filter(base, job.filter_kind)
         res = run_episodes(env, load_policy(job.policy, base), starts, record=("state",))
         draw_scene(ax, base.config.sensor, base.config.task, xlim=(-1.7, 0.15), ylim=(-1.6, 1.6))
         for i in range(len(starts)):

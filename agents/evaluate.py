@@ -68,16 +68,13 @@ def load_policy(spec: str, env, seed: int = 0):
 
 
 def _make_env(n: int, filter_kind: str, scenario: str, env_kwargs: dict | None):
-    from safety_filter import QPSafetyFilter, SwitchingFilter, VectorSafetyFilterWrapper
+    from safety_filter import wrap_with_filter
     from viable_marine_env import ViableMarineVectorEnv
 
     if filter_kind not in FILTERS:
         raise ValueError(f"filter={filter_kind!r} is not known: choose one of {FILTERS}")
     base = ViableMarineVectorEnv(n, **{**scenario_kwargs(scenario), **(env_kwargs or {})})
-    if filter_kind == "none":
-        return base
-    flt = QPSafetyFilter.from_env(base) if filter_kind == "qp" else SwitchingFilter.from_env(base)
-    return VectorSafetyFilterWrapper(base, flt)
+    return wrap_with_filter(base, filter_kind)
 
 
 def evaluate(policy_spec: str, filter_kind: str = "none", scenario: str = "nominal", episodes: int = 100,

@@ -121,16 +121,6 @@ def load_hyperparameters(algo: str, config: str | Path | None = None, overrides:
     return hyper
 
 
-def _make_filter(kind: str, env):
-    from safety_filter import QPSafetyFilter, SwitchingFilter
-
-    if kind == "qp":
-        return QPSafetyFilter.from_env(env)
-    if kind == "switching":
-        return SwitchingFilter.from_env(env)
-    raise ValueError(f"filter={kind!r} is not known: choose one of {FILTERS}")
-
-
 def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "nominal", vec_env: str = "native",
                       seed: int = 0, correction_penalty: float = 0.0, env_kwargs: dict | None = None):
     """The SB3 vector env of a run, monitored (episode return, cost, violations, success)."""
@@ -145,13 +135,12 @@ def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "n
     if vec_env == "native":
         from gymnasium.vector import AutoresetMode
 
-        from safety_filter import VectorSafetyFilterWrapper
+        from agents.sb3 import SB3VecEnv
+        from safety_filter import wrap_with_filter
         from viable_marine_env import ViableMarineVectorEnv
-        from viable_marine_env.sb3 import SB3VecEnv
 
         venv = ViableMarineVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
-        if filter_kind != "none":
-            venv = VectorSafetyFilterWrapper(venv, _make_filter(filter_kind, venv), correction_penalty)
+        venv = wrap_with_filter(venv, filter_kind, correction_penalty=correction_penalty)
         env = VecMonitor(SB3VecEnv(venv), info_keywords=INFO_KEYWORDS)
     else:
         def make(rank: int):
@@ -159,11 +148,9 @@ def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "n
                 import gymnasium as gym
 
                 import viable_marine_env  # noqa: F401
-                from safety_filter import SafetyFilterWrapper
+                from safety_filter import wrap_with_filter
 
-                e = gym.make(ENV_ID, **kwargs)
-                if filter_kind != "none":
-                    e = SafetyFilterWrapper(e, _make_filter(filter_kind, e), correction_penalty)
+                e = wrap_with_filter(gym.make(ENV_ID, **kwargs), filter_kind, correction_penalty=correction_penalty)
                 return Monitor(e, info_keywords=INFO_KEYWORDS)
             return thunk
 

@@ -37,7 +37,7 @@ def success_by_angle(policies: dict[str, tuple[str, bool]], starts: np.ndarray) 
     out = {}
     for label, (spec, filtered) in policies.items():
         base = ViableMarineVectorEnv(len(starts))
-        env = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base)) if filtered else base
+        env = wrap_with_filter(base, "qp" if filtered else "none")
         out[label] = run_episodes(env, load_policy(spec, base), starts).success.astype(bool)
     return out
 
