@@ -474,14 +474,14 @@ class CaptureBasin(_GridResult):
                              f"{self.problem.horizon} s; compute one with a longer horizon")
         return self.time_to_goal(states) <= horizon
 
-    def policy(self, hysteresis: float = 0.5, lookahead: float | None = None) -> "BasinPolicy":
+    def policy(self, hysteresis: float = 0.9, lookahead: float | None = None, **levels) -> "BasinPolicy":
         """The value function's feedback (SB3's ``predict`` signature, the env's normalised velocity action).
 
         :param hysteresis: keep the previous command while it is within ``hysteresis * lookahead`` seconds of
             the best one (no chattering, no stall where T is not smooth), in [0, 1)
         :param lookahead: time the candidate commands are held in the one-step look-ahead [s] (default: dt)
         """
-        return BasinPolicy(self, hysteresis, lookahead)
+        return BasinPolicy(self, hysteresis, lookahead, **levels)
 
     def benchmark_row(self, starts, horizon: float = 30.0) -> dict[str, float]:
         """The "capture basin (upper bound)" row of the benchmark table on the given starts.
@@ -511,17 +511,21 @@ class CaptureBasin(_GridResult):
 class BasinPolicy:
     """Greedy feedback on a capture basin's time function, with SB3's ``predict`` signature.
 
-    At each step every extreme point and zero of the command box is held for ``lookahead`` seconds
-    (the unicycle's exact arc) and scored ``lookahead + T(end pose)``; the lowest score wins. Where T is
-    not smooth (two ways round are equally fast) the greedy choice would flip every step and stall;
-    the previous command is kept while it scores within ``hysteresis * lookahead`` of the best, which
-    still lowers T by at least ``(1 - hysteresis) * lookahead`` per step. In G the command is zero;
-    outside the basin it is the command that keeps the largest margin of K.
+    At each step every candidate command (a grid of the command box: surge in ``u_levels``, yaw rate in
+    ``r_levels``, fractions of the bounds; finer than the scheme's extreme points so that thin parts of
+    G can be entered) is held for ``lookahead`` seconds (the unicycle's exact arc) and scored
+    ``lookahead + T(end pose)``, with T = inf when the arc's midpoint or end leaves K; the lowest score
+    wins. Rest is never a candidate outside G (a greedy choice may stall where T has a local kink).
+    Where T is not smooth (two ways round are equally fast) the greedy choice would flip every step;
+    the previous command is kept while it scores within ``hysteresis * lookahead`` of the best. In G the
+    command is zero; outside the basin it is the command that keeps the largest margin of K.
 
     The recurrent ``state`` of ``predict`` is the index of the previous command per env.
     """
 
-    def __init__(self, basin: CaptureBasin, hysteresis: float = 0.5, lookahead: float | None = None):
+    def __init__(self, basin: CaptureBasin, hysteresis: float = 0.9, lookahead: float | None = None,
+                 u_levels=(-1.0, -0.5, 0.0, 0.5, 1.0),
+                 r_levels=(-1.0, -0.5, -0.2, -0.05, 0.0, 0.05, 0.2, 0.5, 1.0)):
         if not 0.0 <= hysteresis < 1.0:
             raise ValueError(f"hysteresis={hysteresis!r} is not allowed: hysteresis must be in [0, 1)")
         self.basin = basin
@@ -529,48 +533,49 @@ class BasinPolicy:
         self.lookahead = basin.problem.dt if lookahead is None else float(lookahead)
         if not self.lookahead > 0:
             raise ValueError(f"lookahead={lookahead!r} is not allowed: lookahead must be > 0 s")
+        levels = np.array([(a, b) for a in u_levels for b in r_levels], dtype=float)
+        if levels.size == 0 or np.abs(levels).max() > 1.0:
+            raise ValueError("u_levels and r_levels must be non-empty fractions of the bounds, in [-1, 1]")
         p = basin.problem
-        self.commands = _controls(p, with_rest=True)  # (9, 2) physical units
-        self.actions = (self.commands / np.array([p.u_max, p.r_max])).astype(np.float32)
-        self._rest = int(np.flatnonzero((self.commands == 0).all(axis=1))[0])
+        self.actions = levels.astype(np.float32)
+        self.commands = levels * np.array([p.u_max, p.r_max])
+        self._rest = np.flatnonzero((levels == 0).all(axis=1))
 
-    def _ends(self, eta: np.ndarray) -> np.ndarray:
-        """End poses (N, 9, 3) of every command held for the look-ahead (exact unicycle arcs)."""
-        tau = self.lookahead
-        x, y, psi = (eta[:, i, None] for i in range(3))
-        u, r = self.commands[None, :, 0], self.commands[None, :, 1]
-        turn = r * tau
-        # sin(psi + turn) - sin(psi) over r, with its limit u tau cos(psi) as r -> 0
-        small = np.abs(turn) < 1e-9
-        r_safe = np.where(small, 1.0, r)
-        dx = np.where(small, u * tau * np.cos(psi), u * (np.sin(psi + turn) - np.sin(psi)) / r_safe)
-        dy = np.where(small, u * tau * np.sin(psi), -u * (np.cos(psi + turn) - np.cos(psi)) / r_safe)
-        return np.stack([x + dx, y + dy, psi + turn + 0.0 * x], axis=-1)
+    def _arcs(self, eta: np.ndarray, tau: float) -> np.ndarray:
+        n, m = len(eta), len(self.commands)
+        e = np.repeat(eta, m, axis=0)
+        u, r = np.tile(self.commands[:, 0], n), np.tile(self.commands[:, 1], n)
+        return _arc(e, u, r, 0.0, 0.0, tau)
 
     def scores(self, eta: np.ndarray) -> np.ndarray:
-        """``lookahead + T(end pose)`` of every command, (N, 9)."""
-        ends = self._ends(eta)
+        """``lookahead + T(end pose)`` of every command, (N, number of commands)."""
         n = len(eta)
-        return self.lookahead + self.basin.time_to_goal(ends.reshape(-1, 3)).reshape(n, -1)
+        q = self.lookahead + self.basin.time_to_goal(self._arcs(eta, self.lookahead))
+        mid_off = _margin(self._arcs(eta, 0.5 * self.lookahead), self.basin.problem) < 0
+        q = np.where(mid_off, np.inf, q).reshape(n, -1)
+        q[:, self._rest] = np.inf
+        return q
 
     def command_index(self, eta: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
         """Index into :attr:`commands` chosen at each pose (N,)."""
+        n = len(eta)
         q = self.scores(eta)
         best = np.argmin(q, axis=1)
-        q_best = q[np.arange(len(eta)), best]
+        q_best = q[np.arange(n), best]
         if previous is not None:
             prev = np.where(previous >= 0, previous, best)
-            q_prev = q[np.arange(len(eta)), prev]
+            q_prev = q[np.arange(n), prev]
             keep = (previous >= 0) & np.isfinite(q_prev) & (q_prev <= q_best + self.hysteresis * self.lookahead)
             best = np.where(keep, prev, best)
         stuck = ~np.isfinite(q_best)
         if stuck.any():  # outside the basin: keep the largest margin of K
-            ends = self._ends(eta[stuck])
-            m = _margin(ends.reshape(-1, 3), self.basin.problem).reshape(len(ends), -1)
-            m[:, self._rest] += 1e-9  # ties to rest
+            ends = self._arcs(eta[stuck], self.lookahead)
+            m = _margin(ends, self.basin.problem).reshape(int(stuck.sum()), -1)
+            if len(self._rest):
+                m[:, self._rest] += 1e-9  # ties to rest
             best[stuck] = np.argmax(m, axis=1)
-        in_goal = _in_goal(eta, self.basin.problem)
-        best[in_goal] = self._rest
+        if len(self._rest):
+            best[_in_goal(eta, self.basin.problem)] = self._rest[0]
         return best
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
