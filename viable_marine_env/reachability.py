@@ -60,7 +60,7 @@ __all__ = ["CaptureBasin", "ViabilityKernel", "BasinPolicy", "ReachProblem", "Gr
 
 #: named resolutions: (h [m] in x and y, dpsi [rad])
 RESOLUTIONS = {"coarse": (0.04, 0.06), "medium": (0.03, 0.045), "fine": (0.02, 0.03), "finer": (0.015, 0.0225)}
-_VERSION = 2  # of the scheme: part of every cache key
+_VERSION = 4  # of the scheme: part of every cache key
 _ORDERS = np.array([(sx, sy, sp) for sx in (1, -1) for sy in (1, -1) for sp in (1, -1)], dtype=np.int64)
 
 
@@ -182,13 +182,14 @@ def _config_of(env_or_params):
 
 
 def _problem(env_or_params, model: str, current_bound: float, resolution, horizon: float, dt: float | None,
-             y_max: float | None, n_directions: int, goal_tolerance: float | None = None) -> ReachProblem:
+             y_max: float | None, n_directions: int, goal_tolerance: float | None = None,
+             needs_goal: bool = True) -> ReachProblem:
     if model != "kinematic":
         raise ValueError(f"model={model!r} is not available: only 'kinematic' (x, y, psi) is computed on a grid; "
                          "the autopilot's lag is bounded by simulation (scripts/reachability.py, docs/reachability.md)")
     cfg = _config_of(env_or_params)
-    if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
-        raise ValueError(f"horizon={horizon!r} is not allowed: horizon must be a finite number > 0 s")
+    if not (isinstance(horizon, (int, float)) and 0 < horizon <= MAX_HORIZON):
+        raise ValueError(f"horizon={horizon!r} is not allowed: horizon must be in (0, {MAX_HORIZON:g}] s")
     if not (isinstance(current_bound, (int, float)) and 0.0 <= current_bound < cfg.u_max):
         raise ValueError(f"current_bound={current_bound!r} is not allowed: current_bound must be in [0, u_max = "
                          f"{cfg.u_max}) m/s (a current as fast as the vehicle cannot be countered)")
@@ -207,7 +208,7 @@ def _problem(env_or_params, model: str, current_bound: float, resolution, horizo
     heading_tol = cfg.task.heading_tolerance
     if not (h > 0 and dpsi > 0):
         raise ValueError(f"resolution={resolution!r} is not allowed: h and dpsi must be > 0")
-    if h > tol or dpsi > heading_tol:
+    if needs_goal and (h > tol or dpsi > heading_tol):
         raise ValueError(f"resolution={resolution!r} is too coarse to resolve G: G is a band of half-width "
                          f"goal_tolerance = {tol:g} m around the goal circle and heading_tolerance = {heading_tol:g} "
                          f"rad around the line of sight; h must be <= {tol:g} m and dpsi <= {heading_tol:g} rad")
@@ -233,8 +234,11 @@ def _controls(problem: ReachProblem, with_rest: bool) -> np.ndarray:
 def _currents(problem: ReachProblem) -> np.ndarray:
     if problem.current_bound == 0.0:
         return np.zeros((1, 2))
+    # the circle's directions and zero: where T has a ridge (two ways round) every push lowers it, and the
+    # adversary's best is to stay still
     angle = 2.0 * np.pi * np.arange(problem.n_directions) / problem.n_directions
-    return problem.current_bound * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    circle = problem.current_bound * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    return np.vstack([np.zeros((1, 2)), circle])
 
 
 def _foot_tables(grid: Grid, problem: ReachProblem, controls: np.ndarray, currents: np.ndarray):
@@ -270,11 +274,20 @@ def _margin(eta: np.ndarray, problem: ReachProblem) -> np.ndarray:
     return np.clip(-np.nan_to_num(worst, nan=1.0), -1.0, 1.0)
 
 
+KRUZKOV_TAU = 10.0  #: time scale of the Kruzkov transform [s]
+MAX_HORIZON = 300.0  #: exp(-MAX_HORIZON / tau) = 1e-13 still resolves the times in double precision
+
+
 def _kruzkov_scale(problem: ReachProblem) -> float:
-    """Time scale tau of the Kruzkov transform ``v = 1 - exp(-T / tau)``: ``exp(-horizon / tau) = e^-8`` keeps
-    the times up to the horizon resolved in double precision (the transform keeps every value finite, so an
-    unreachable corner of a foot point raises its time smoothly instead of making it inf)."""
-    return problem.horizon / 8.0
+    """Time scale tau of the Kruzkov transform ``v = 1 - exp(-T / tau)``.
+
+    The transform keeps every value finite (off K, v = 1), so a corner of a foot point off K raises the
+    time by ``-tau ln(1 - w)`` (w its weight) instead of making it inf: a hard inf there would poison
+    every foot point whose cell touches it, and the basin would shrink cell by cell along thin parts of G
+    and K. The price: within about a cell of the boundary of K the times depend on tau (a soft state
+    constraint, which converges to the hard one as the grid is refined). tau is a constant, not a
+    function of the horizon, so that basins of different horizons agree."""
+    return KRUZKOV_TAU
 
 
 def _kruzkov_time(v: np.ndarray, problem: ReachProblem) -> np.ndarray:
@@ -474,7 +487,7 @@ class CaptureBasin(_GridResult):
                              f"{self.problem.horizon} s; compute one with a longer horizon")
         return self.time_to_goal(states) <= horizon
 
-    def policy(self, hysteresis: float = 0.9, lookahead: float | None = None, **levels) -> "BasinPolicy":
+    def policy(self, hysteresis: float = 0.5, lookahead: float | None = None, **levels) -> "BasinPolicy":
         """The value function's feedback (SB3's ``predict`` signature, the env's normalised velocity action).
 
         :param hysteresis: keep the previous command while it is within ``hysteresis * lookahead`` seconds of
@@ -523,7 +536,7 @@ class BasinPolicy:
     The recurrent ``state`` of ``predict`` is the index of the previous command per env.
     """
 
-    def __init__(self, basin: CaptureBasin, hysteresis: float = 0.9, lookahead: float | None = None,
+    def __init__(self, basin: CaptureBasin, hysteresis: float = 0.5, lookahead: float | None = None,
                  u_levels=(-1.0, -0.5, 0.0, 0.5, 1.0),
                  r_levels=(-1.0, -0.5, -0.2, -0.05, 0.0, 0.05, 0.2, 0.5, 1.0)):
         if not 0.0 <= hysteresis < 1.0:
@@ -541,18 +554,25 @@ class BasinPolicy:
         self.commands = levels * np.array([p.u_max, p.r_max])
         self._rest = np.flatnonzero((levels == 0).all(axis=1))
 
-    def _arcs(self, eta: np.ndarray, tau: float) -> np.ndarray:
+    def _arcs(self, eta: np.ndarray, tau: float, cx: float = 0.0, cy: float = 0.0) -> np.ndarray:
         n, m = len(eta), len(self.commands)
         e = np.repeat(eta, m, axis=0)
         u, r = np.tile(self.commands[:, 0], n), np.tile(self.commands[:, 1], n)
-        return _arc(e, u, r, 0.0, 0.0, tau)
+        return _arc(e, u, r, cx, cy, tau)
 
     def scores(self, eta: np.ndarray) -> np.ndarray:
-        """``lookahead + T(end pose)`` of every command, (N, number of commands)."""
+        """``lookahead + T(end pose)`` of every command, (N, number of commands); with a robust basin
+        (``current_bound > 0``) the largest over eight directions of the current (the scheme's worst case)."""
         n = len(eta)
-        q = self.lookahead + self.basin.time_to_goal(self._arcs(eta, self.lookahead))
-        mid_off = _margin(self._arcs(eta, 0.5 * self.lookahead), self.basin.problem) < 0
-        q = np.where(mid_off, np.inf, q).reshape(n, -1)
+        bound = self.basin.problem.current_bound
+        currents = [(0.0, 0.0)] + ([] if bound == 0 else [(bound * math.cos(a), bound * math.sin(a))
+                                                           for a in np.arange(8) * np.pi / 4])
+        q = np.full(n * len(self.commands), -np.inf)
+        for cx, cy in currents:
+            qd = self.lookahead + self.basin.time_to_goal(self._arcs(eta, self.lookahead, cx, cy))
+            mid_off = _margin(self._arcs(eta, 0.5 * self.lookahead, cx, cy), self.basin.problem) < 0
+            q = np.maximum(q, np.where(mid_off, np.inf, qd))
+        q = q.reshape(n, -1)
         q[:, self._rest] = np.inf
         return q
 
@@ -621,7 +641,8 @@ class ViabilityKernel(_GridResult):
             the infinite-time one; ``info["converged"]`` says whether the set stopped shrinking before) [s]
         :param tol: convergence: largest decrease of a value in a cycle of eight sweeps
         """
-        problem = _problem(env_or_params, model, current_bound, resolution, horizon, dt, y_max, n_directions)
+        problem = _problem(env_or_params, model, current_bound, resolution, horizon, dt, y_max, n_directions,
+                           needs_goal=False)
         return cls._cached(problem, cache, lambda: cls._solve(problem, progress, tol))
 
     @classmethod
