@@ -1,10 +1,13 @@
-"""Which starts the benchmark's policies fail from: success rate by the start's polar angle.
+"""Which starts the benchmark's policies fail from: success rate by the start's polar angle and by its
+minimum time to G (the capture basin's, :mod:`viable_marine_env.reachability`).
 
     python -m scripts.benchmark_starts --runs results/full/runs --out results/full/starts
 
 Re-runs seed 0 of the learned policies behind the QP filter, and the paper's switching law, on the
 benchmark's evaluation starts (``agents.benchmark.EVAL_SEED``) in still water, and tabulates success
-(in G at the end) by the polar angle of the start seen from the target, ``|atan2(y, -x)|``.
+(in G at the end) by the polar angle of the start seen from the target, ``|atan2(y, -x)|``, and by the
+start's minimum time T to reach G without leaving K (kinematic model, fine grid, cached on disk), the
+yardstick of how hard a start is.
 """
 
 from __future__ import annotations
@@ -20,11 +23,13 @@ from agents.evaluate import load_policy
 from agents.rollout import run_episodes
 from safety_filter import QPSafetyFilter, VectorSafetyFilterWrapper
 from viable_marine_env import ViableMarineVectorEnv
+from viable_marine_env.reachability import CaptureBasin
 from viable_marine_env.viability import sample_viable_states
 
 from ._report import write_report
 
 BINS = ((0, 30), (30, 45), (45, 55), (55, 90))
+TIME_BINS = ((0.0, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 30.0))  # minimum time to G [s]
 
 
 def polar_angle_deg(states: np.ndarray) -> np.ndarray:
@@ -33,12 +38,13 @@ def polar_angle_deg(states: np.ndarray) -> np.ndarray:
 
 
 def success_by_angle(policies: dict[str, tuple[str, bool]], starts: np.ndarray) -> dict[str, np.ndarray]:
-    """``{label: success per start}`` for ``{label: (policy spec, behind the QP filter)}``."""
+    """``{label: success per start}`` for ``{label: (policy spec or policy object, behind the QP filter)}``."""
     out = {}
     for label, (spec, filtered) in policies.items():
         base = ViableMarineVectorEnv(len(starts))
         env = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base)) if filtered else base
-        out[label] = run_episodes(env, load_policy(spec, base), starts).success.astype(bool)
+        policy = load_policy(spec, base) if isinstance(spec, str) else spec
+        out[label] = run_episodes(env, policy, starts).success.astype(bool)
     return out
 
 
@@ -56,17 +62,27 @@ def main(argv=None) -> None:
             policies[f"{algo.upper()} trained with QP filter (seed 0)"] = (str(model), True)
     starts = sample_viable_states(args.episodes, EVAL_SEED, margin=0.05)
     angle = polar_angle_deg(starts)
+    basin = CaptureBasin.compute(resolution="fine", progress=False)
+    policies["capture basin's policy + QP filter"] = (basin.policy(), True)
     success = success_by_angle(policies, starts)
+    t_min = basin.time_to_goal(starts)
+    success["capture basin (upper bound: T <= 30 s)"] = t_min <= 30.0
     masks = [(angle >= lo) & (angle < hi) for lo, hi in BINS]
+    time_masks = [(t_min >= lo) & (t_min < hi) for lo, hi in TIME_BINS] + [~(t_min <= 30.0)]
     header = ["Policy (still water, behind the filter if learned)", "all"] + [
-        f"polar angle {lo}-{hi} deg (n = {int(m.sum())})" for (lo, hi), m in zip(BINS, masks)]
+        f"polar angle {lo}-{hi} deg (n = {int(m.sum())})" for (lo, hi), m in zip(BINS, masks)] + [
+        f"min. time {lo:g}-{hi:g} s (n = {int(m.sum())})" for (lo, hi), m in zip(TIME_BINS, time_masks)] + [
+        f"outside the basin (n = {int(time_masks[-1].sum())})"]
+    masks = masks + time_masks
     lines = [f"| {label} | {s.mean():.2f} | " + " | ".join(f"{s[m].mean():.2f}" if m.any() else "-" for m in masks)
              + " |" for label, s in success.items()]
     data = {"wall_seconds": time.perf_counter() - start, "bins": BINS,
-            "success": {k: v.tolist() for k, v in success.items()}, "polar_angle_deg": angle.tolist()}
+            "success": {k: v.tolist() for k, v in success.items()}, "polar_angle_deg": angle.tolist(),
+            "time_bins": TIME_BINS, "minimum_time": t_min.tolist()}
     print(write_report(args.out, "benchmark_starts", header, lines,
                        f"Success: in G at the end of the episode; starts: sample_viable_states({args.episodes}, "
-                       f"{EVAL_SEED}, margin=0.05), the benchmark's.", data, argv))
+                       f"{EVAL_SEED}, margin=0.05), the benchmark's; min. time: the capture basin's minimum time to reach "
+                       "G without leaving K (kinematic model, viable_marine_env.reachability, fine grid).", data, argv))
 
 
 if __name__ == "__main__":
