@@ -17,11 +17,15 @@ semi-Lagrangian (discrete dynamic programming) scheme of Falcone's type::
     T(s) = dt + min_c max_d I[T](s + dt (f(s, c) + d)),   T = 0 on G,  T = inf off K
 
 over the command box's extreme points and zero (``u in {-u_max, 0, u_max}``, ``r in {-r_max, 0, r_max}``,
-without the pair (0, 0)) and, with ``current_bound > 0``, ``n_directions`` directions of the worst
-current on the circle of that radius (the current answers the control: the upper value, conservative
-for the vehicle). ``I`` is trilinear interpolation; a foot point with a corner off K gets ``inf`` (the
-state constraint, conservative by at most one cell). The scheme is solved by Gauss-Seidel sweeps in
-the eight axis orders, until no value changes; times above ``horizon`` are ``inf``.
+without the pair (0, 0)) and, with ``current_bound > 0``, zero and ``n_directions`` directions of the
+worst current on the circle of that radius (the current answers the control: the upper value,
+conservative for the vehicle). ``I`` is trilinear interpolation. The scheme runs on the Kruzkov
+transform ``v = 1 - exp(-T / tau)`` (1 off K and where G cannot be reached): a corner of a foot point
+off K raises the time smoothly instead of making it inf (a hard inf erodes the basin cell by cell
+along the thin parts of G and K), a soft state constraint within about a cell of the boundary of K
+that converges to the hard one as the grid is refined; the policy checks K exactly. It is solved by
+Gauss-Seidel sweeps in the eight axis orders until no time changes by more than ``tol``; times above
+``horizon`` are ``inf``.
 
 **Viability kernel.** The same machinery without a target, on the signed margin
 ``m(s) = -max_j c_j(s)``::
@@ -449,7 +453,8 @@ class CaptureBasin(_GridResult):
         out = cls(problem, grid, v, {})
         out.info = {"seconds": time.perf_counter() - start, "sweeps": sweeps, "converged": converged,
                     "nodes": int(v.size), "nodes_in_K": int(in_k.sum()), "nodes_in_G": int(goal.sum()),
-                    "nodes_in_basin": int(np.isfinite(out.time).sum()), "memory_MB": (v.nbytes * 3 + nodes.nbytes) / 1e6,
+                    "nodes_in_basin": int(np.isfinite(out.time).sum()),
+                    "memory_MB": (v.nbytes * 3 + nodes.nbytes) / 1e6,
                     "shape": list(grid.shape), "kruzkov_tau": tau}
         return out
 
