@@ -53,6 +53,7 @@ def main(argv=None) -> None:
     parser.add_argument("--runs", type=Path, default=Path("results/full/runs"))
     parser.add_argument("--episodes", type=int, default=200, help="the benchmark's evaluation starts")
     parser.add_argument("--out", type=Path, default=Path("results/full/starts"))
+    parser.add_argument("--resolution", default="fine", help="grid of the capture basin (cached on disk)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     policies = {"switching law (26)": ("analytic:switching", False)}
@@ -62,11 +63,12 @@ def main(argv=None) -> None:
             policies[f"{algo.upper()} trained with QP filter (seed 0)"] = (str(model), True)
     starts = sample_viable_states(args.episodes, EVAL_SEED, margin=0.05)
     angle = polar_angle_deg(starts)
-    basin = CaptureBasin.compute(resolution="fine", progress=False)
-    policies["capture basin's policy + QP filter"] = (basin.policy(), True)
     success = success_by_angle(policies, starts)
+    # the yardstick: the capture basin's minimum time, its upper bound and its policy behind the filter
+    basin = CaptureBasin.compute(resolution=args.resolution, progress=False)
     t_min = basin.time_to_goal(starts)
-    success["capture basin (upper bound: T <= 30 s)"] = t_min <= 30.0
+    yardstick = success_by_angle({"capture basin's policy + QP filter": (basin.policy(), True)}, starts)
+    yardstick["capture basin (upper bound: T <= 30 s)"] = t_min <= 30.0
     masks = [(angle >= lo) & (angle < hi) for lo, hi in BINS]
     time_masks = [(t_min >= lo) & (t_min < hi) for lo, hi in TIME_BINS] + [~(t_min <= 30.0)]
     header = ["Policy (still water, behind the filter if learned)", "all"] + [
@@ -75,14 +77,16 @@ def main(argv=None) -> None:
         f"outside the basin (n = {int(time_masks[-1].sum())})"]
     masks = masks + time_masks
     lines = [f"| {label} | {s.mean():.2f} | " + " | ".join(f"{s[m].mean():.2f}" if m.any() else "-" for m in masks)
-             + " |" for label, s in success.items()]
+             + " |" for label, s in {**success, **yardstick}.items()]
     data = {"wall_seconds": time.perf_counter() - start, "bins": BINS,
             "success": {k: v.tolist() for k, v in success.items()}, "polar_angle_deg": angle.tolist(),
-            "time_bins": TIME_BINS, "minimum_time": t_min.tolist()}
+            "time_bins": TIME_BINS, "minimum_time": t_min.tolist(),
+            "capture_basin": {k: v.tolist() for k, v in yardstick.items()}}
     print(write_report(args.out, "benchmark_starts", header, lines,
                        f"Success: in G at the end of the episode; starts: sample_viable_states({args.episodes}, "
-                       f"{EVAL_SEED}, margin=0.05), the benchmark's; min. time: the capture basin's minimum time to reach "
-                       "G without leaving K (kinematic model, viable_marine_env.reachability, fine grid).", data, argv))
+                       f"{EVAL_SEED}, margin=0.05), the benchmark's; min. time: the capture basin's minimum time to "
+                       f"reach G without leaving K (kinematic model, viable_marine_env.reachability, {args.resolution} "
+                       "grid).", data, argv))
 
 
 if __name__ == "__main__":
