@@ -1,7 +1,7 @@
 """The reach-avoid yardstick campaign: capture basin, grid refinement, simulation checks, viability kernel.
 
-    python -m scripts.reachability --out results/reachability            # about 10 min on this machine
-    python -m scripts.reachability --out results/reachability --quick    # coarse grids only, a minute
+    python -m scripts.reachability --out results/reachability            # about 15 min on this machine
+    python -m scripts.reachability --out results/reachability --quick    # coarse grids only, a few minutes
 
 Computes (see docs/reachability.md):
 
