@@ -9,7 +9,7 @@ ground, which carries the current into ``phi_dot``), and work in either action t
 ``action_type="velocity"`` they command ``(u_r, r)`` to the env's autopilot; with
 ``action_type="thrust"`` they run the paper's velocity loop themselves, (18)-(19) / (29)-(30), with
 the exact time derivative of their virtual controls as feedforward. The laws are those of
-:mod:`viable_marine_env.control`, shared with :class:`safety_filter.SwitchingFilter`.
+:mod:`safety_filter.paper_laws`, shared with :class:`safety_filter.SwitchingFilter`.
 
 Choices the paper leaves open (SPEC §3, §8): when two sigma_j < 1 at once, the viable law of
 ``argmin_j sigma_j`` (ties to the lowest j); ``sigma_j = 0`` when ``c_j > 0``; the final switch is
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from viable_marine_env.autopilot import feedback_linearization
-from viable_marine_env.control import Law, convergent_law, field_angle, sway_acceleration, switching_law, velocity_loop
+from safety_filter.paper_laws import Law, convergent_law, field_angle, sway_acceleration, switching_law, velocity_loop
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams, ultimate_bound
 from viable_marine_env.task import decode_observation
 from viable_marine_env.thrusters import allocate_thrust

@@ -108,8 +108,9 @@ def _run_train(job: TrainJob) -> str:
 
 
 def _capture_basin_summary(job: EvalJob) -> dict[str, Any]:
-    """The capture basin's upper bound: the share of the evaluation's starts inside the basin (no rollout).
-    Expects ``CaptureBasin.from_env(env)`` and ``.contains(states) -> bool array`` (the reachability work)."""
+    """The capture basin's upper bound (:meth:`~viable_marine_env.reachability.CaptureBasin.benchmark_row`): the
+    share of the evaluation's starts from which G can be reached within the horizon without leaving K (no
+    rollout; the kinematic model, whose velocities follow the command at once, bounds the real vehicle's)."""
     from viable_marine_env import ViableMarineVectorEnv
     from viable_marine_env.reachability import CaptureBasin
     from viable_marine_env.viability import sample_viable_states
@@ -117,9 +118,9 @@ def _capture_basin_summary(job: EvalJob) -> dict[str, Any]:
     from .train import scenario_kwargs
 
     starts = sample_viable_states(job.episodes, EVAL_SEED, margin=0.05)
-    basin = CaptureBasin.from_env(ViableMarineVectorEnv(1, **scenario_kwargs(job.scenario)))
-    inside = np.asarray(basin.contains(starts), dtype=bool)
-    return {"episodes": job.episodes, "success_rate": float(inside.mean()), "violation_rate": 0.0}
+    env = ViableMarineVectorEnv(1, **scenario_kwargs(job.scenario))
+    basin = CaptureBasin.compute(env, progress=False)
+    return {"episodes": job.episodes, **basin.benchmark_row(starts, horizon=env.config.horizon)}
 
 
 def _run_eval(job: EvalJob) -> dict[str, Any]:
@@ -136,9 +137,7 @@ def _run_eval(job: EvalJob) -> dict[str, Any]:
 def _reachability_rows(scenario: str, episodes: int) -> list["EvalJob"]:
     """The capture basin's rows (its upper bound on reach-avoid success, and the basin policy behind the QP
     filter) when ``viable_marine_env.reachability.CaptureBasin`` exists (the reachability work); else none."""
-    try:
-        from viable_marine_env.reachability import CaptureBasin  # noqa: F401
-    except ImportError:
+    if scenario != "nominal":  # under a current the still-water basin bounds nothing (docs/reachability.md)
         return []
     return [EvalJob("capture basin (upper bound)", "reachability:capture_basin", "none", scenario, 0, episodes),
             EvalJob("basin policy + QP filter", "reachability:basin_policy", "qp", scenario, 0, episodes)]
@@ -368,7 +367,7 @@ def _success_vs_violation(rows: list[dict], out: Path) -> None:
 def _trajectories(evals: list[EvalJob], out: Path) -> None:
     plt = _pyplot()
 
-    from safety_filter import QPSafetyFilter, VectorSafetyFilterWrapper
+    from safety_filter import wrap_with_filter
     from viable_marine_env import ViableMarineVectorEnv
     from viable_marine_env.plotting import draw_scene, plot_path
     from viable_marine_env.viability import sample_viable_states

@@ -25,7 +25,7 @@ from .train import ALGOS, FILTERS, SCENARIOS, algorithm_class, scenario_kwargs
 
 __all__ = ["load_policy", "evaluate", "summarize", "main", "POLICY_KINDS"]
 
-POLICY_KINDS = ("analytic:convergent", "analytic:switching", "random", "adversarial")
+POLICY_KINDS = ("analytic:convergent", "analytic:switching", "random", "adversarial", "reachability:basin_policy")
 PAPER_STARTS = ("paper_fig5", "paper_fig7", "paper_fig9")
 
 
@@ -42,12 +42,10 @@ def load_policy(spec: str, env, seed: int = 0):
         return RandomPolicy(seed)
     if spec == "adversarial":
         return AdversarialPolicy(env.unwrapped.config.sensor)
-    if spec == "reachability:basin_policy":  # the reachability work's policy (expects CaptureBasin.policy())
-        try:
-            from viable_marine_env.reachability import CaptureBasin
-        except ImportError:
-            raise ValueError("policy='reachability:basin_policy' needs viable_marine_env.reachability") from None
-        return CaptureBasin.from_env(env).policy()
+    if spec == "reachability:basin_policy":  # greedy feedback on the capture basin's minimum time
+        from viable_marine_env.reachability import CaptureBasin
+
+        return CaptureBasin.compute(env, progress=False).policy()
     path = Path(spec)
     if path.suffix != ".zip":
         raise ValueError(f"policy={spec!r} is not known: a saved model (.zip) or one of {POLICY_KINDS}")

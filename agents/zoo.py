@@ -1,17 +1,22 @@
 """rl-baselines3-zoo as a client: ``python -m rl_zoo3.train --algo ppo --env ViableMarine-v0 --gym-packages
-viable_marine_env`` trains with the hyperparameters shipped in ``agents/configs/<algo>.yml``.
+agents.zoo`` trains with the hyperparameters shipped in ``agents/configs/<algo>.yml``.
 
-The zoo reads its own ``hyperparams/<algo>.yml``, which has no entry for our env. When
-``viable_marine_env`` is imported by the zoo (``--gym-packages``), :func:`install` makes the zoo
-fall back to our file for ``ViableMarine-v0`` when the file it was given has no entry for it (an
-explicit ``--conf-file`` with an entry still wins). Nothing else of the zoo is touched.
+The zoo imports the modules named by ``--gym-packages``: this one registers the env (``import
+viable_marine_env``) and, as the zoo's own ``hyperparams/<algo>.yml`` has no entry for our env, makes the
+zoo fall back to our file for ``ViableMarine-v0`` when the file it was given has no entry for it (an
+explicit ``--conf-file`` with an entry still wins; ``--conf-file agents/configs/ppo.yml`` works without
+this module). Nothing else of the zoo is touched; the env package knows nothing of the zoo.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import sys
+
 import yaml
+
+import viable_marine_env  # noqa: F401  (registers ViableMarine-v0)
 
 ENV_ID = "ViableMarine-v0"
 CONFIG_DIR = Path(__file__).parent / "configs"
@@ -37,3 +42,7 @@ def install() -> None:
 
     ExperimentManager.read_hyperparameters = read_hyperparameters
     ExperimentManager._viable_marine_hyperparameters = True
+
+
+if "rl_zoo3.exp_manager" in sys.modules:  # imported by the zoo's --gym-packages
+    install()

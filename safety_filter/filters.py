@@ -38,7 +38,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from viable_marine_env.control import switching_law, viable_command
+from .paper_laws import switching_law, viable_command
 from viable_marine_env.params import SensorParams, TaskParams
 from viable_marine_env.viability import viability_constraints
 
@@ -348,7 +348,7 @@ class SwitchingFilter:
     """The paper's switching law (26) ((33) under a current) applied to any command: the baseline.
 
     ``w = sigma* w_cmd + (1 - sigma*) w_viab_{j*}``, ``sigma* = min_j sigma_j(c_j)`` (23), with the
-    viable laws of :mod:`viable_marine_env.control` (shared with :class:`agents.analytic.SwitchingController`).
+    viable laws of :mod:`safety_filter.paper_laws` (shared with :class:`agents.analytic.SwitchingController`).
 
     :param sensor: the sensor that defines K
     :param task: critical values and gains of the viable laws

@@ -34,8 +34,8 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from viable_marine_env import _ops
-from viable_marine_env.control import viable_command
+from viable_marine_env import kernel_ops
+from .paper_laws import viable_command
 from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
 from viable_marine_env.uncertainty import MeasurementError, ModelUncertainty
@@ -209,7 +209,7 @@ class MarineConstraintModel:
             A, b, c, h = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
             kernel(np.ascontiguousarray(s), A, b, c, h)
             return Rows(A, b, c, h)
-        row, sway = _make_row_kernel(*self._kernel_key(), ops=_ops.ARRAY)
+        row, sway = _make_row_kernel(*self._kernel_key(), ops=kernel_ops.ARRAY)
         c, G, h_xpsi, h_psipsi = (part[:, :J] for part in constraint_derivatives(s[:, :3], self.sensor))
         psi, u, v, r = s[:, 2], s[:, 3:4], s[:, 4:5], s[:, 5:6]
         A_u, A_r, b, h = row(c, G[..., 0], G[..., 1], G[..., 2], h_xpsi, 0.0, h_psipsi, np.cos(psi)[:, None],
@@ -351,7 +351,7 @@ def _compiled_rows(key: tuple):
     headings are kept inside the domain, off the poles of tan (the bounded forms have none). The domain row's value is raised by ``domain_margin``'s
     worth (see :class:`MarineConstraintModel`).
     """
-    ops = _ops.compiled_scalar_ops()
+    ops = kernel_ops.compiled_scalar_ops()
     if ops is None:
         return None
     vehicle, sensor, J = key[0], key[1], key[2]

@@ -281,7 +281,7 @@ _KERNEL: list = []
 def _compiled_kernel():
     """The numba-compiled :func:`_solve_loop` (cached on disk), or None without numba."""
     if not _KERNEL:
-        from viable_marine_env._ops import compiled_scalar_ops
+        from viable_marine_env.kernel_ops import compiled_scalar_ops
 
         if compiled_scalar_ops() is None:  # numba missing, or VIABLE_MARINE_JIT=0
             _KERNEL.append(None)

@@ -82,7 +82,7 @@ def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
     import gymnasium as gym
 
     from viable_marine_env import ViableMarineVectorEnv
-    from viable_marine_env._ops import compiled_scalar_ops
+    from viable_marine_env.kernel_ops import compiled_scalar_ops
 
     out = {}
     modes = [("native", True), ("native numpy", False)] if compiled_scalar_ops() else [("native numpy", False)]

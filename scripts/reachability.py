@@ -157,9 +157,9 @@ def main(argv=None) -> None:
                  + " | ".join(_by_bin(const.all(axis=0), angle, rate)) + " |")
     # the nodes of K the grid calls not robustly reachable: does the policy reach G from them anyway?
     nodes = rb.grid.nodes()
-    from viable_marine_env.reachability import _margin  # the same margin of K as the grid's
+    from viable_marine_env.reachability import k_margin  # the same margin of K as the grid's
 
-    in_k = _margin(nodes, rb.problem) >= 0
+    in_k = k_margin(nodes, rb.problem) >= 0
     outside = nodes[in_k & ~np.isfinite(rb.time.ravel())]
     rng = np.random.default_rng(0)
     probe = outside[rng.choice(len(outside), min(200, len(outside)), replace=False)] if len(outside) else outside

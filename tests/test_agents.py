@@ -141,7 +141,7 @@ def test_quick_benchmark_table_has_every_column(tmp_path):
 def test_rl_zoo3_trains_with_the_shipped_hyperparameters(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "ViableMarine-v0", "--gym-packages",
-         "viable_marine_env", "-n", "300", "--log-folder", str(tmp_path), "--seed", "0", "--device", "cpu",
+         "agents.zoo", "-n", "300", "--log-folder", str(tmp_path), "--seed", "0", "--device", "cpu",
          "--hyperparams", "n_envs:2", "n_steps:64"],
         capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from viable_marine_env import TaskParams
-from viable_marine_env.control import (
+from safety_filter.paper_laws import (
     convergent_law,
     field_angle,
     switching_law,

@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from viable_marine_env import VehicleParams
-from viable_marine_env._ops import ARRAY, SCALAR, compiled_scalar_ops
+from viable_marine_env.kernel_ops import ARRAY, SCALAR, compiled_scalar_ops
 from viable_marine_env.autopilot import velocity_autopilot
 from viable_marine_env.dynamics import kinetic_energy, make_rk4, rk4_step, state_derivative
 from viable_marine_env.thrusters import allocate_thrust, saturate_thrust, thrust_to_tau

@@ -91,7 +91,7 @@ def test_plain_rows_are_the_papers_condition_21_22():
                                      {"include_domain": False, "current": "robust", "delta_max": 0.05}])
 def test_compiled_rows_equal_the_numpy_rows(options):
     """The numba loop over states (the default with numba) and the numpy path: one formula, same rows."""
-    from viable_marine_env._ops import compiled_scalar_ops
+    from viable_marine_env.kernel_ops import compiled_scalar_ops
 
     if compiled_scalar_ops() is None:
         pytest.skip("numba is not installed (or VIABLE_MARINE_JIT=0): the numpy path is the only one")
@@ -201,7 +201,7 @@ def test_bad_arguments_are_clear():
 
 
 def test_switching_filter_is_the_papers_law():
-    from viable_marine_env.control import switching_law
+    from safety_filter.paper_laws import switching_law
 
     env = gym.make("ViableMarine-v0")
     flt = SwitchingFilter.from_env(env)

@@ -157,7 +157,7 @@ def test_relaxed_backup_reports_the_backup_when_the_command_is_the_least_violati
 # -- the SB3 adapter -----------------------------------------------------------------------------------------------
 
 def test_sb3_vec_env_attr_and_method_calls_respect_indices():
-    from viable_marine_env.sb3 import SB3VecEnv
+    from agents.sb3 import SB3VecEnv
 
     venv = SB3VecEnv(3)
     venv.seed(0)

@@ -9,7 +9,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import viable_marine_env  # noqa: F401
 from viable_marine_env import ViableMarineVectorEnv
-from viable_marine_env._ops import compiled_scalar_ops
+from viable_marine_env.kernel_ops import compiled_scalar_ops
 
 ACCELERATIONS = [False] + ([True] if compiled_scalar_ops() is not None else [])
 
@@ -125,7 +125,7 @@ def test_sb3_adapter_trains_ppo_and_reports_episodes():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from viable_marine_env.sb3 import SB3VecEnv
+    from agents.sb3 import SB3VecEnv
 
     venv = VecMonitor(SB3VecEnv(8, horizon=2.0), info_keywords=("episode_cost", "is_success"))
     venv.seed(3)

@@ -8,8 +8,6 @@ Importing the package registers ``ViableMarine-v0`` (single env and native vecto
     envs = gym.make_vec("ViableMarine-v0", num_envs=1024, vectorization_mode="vector_entry_point")
 """
 
-import sys
-
 from gymnasium.envs.registration import register, registry
 
 from .env import ViableMarineEnv
@@ -21,11 +19,6 @@ from .vector_env import ViableMarineVectorEnv
 __all__ = ["ViableMarineEnv", "ViableMarineVectorEnv", "VehicleParams", "SensorParams", "TaskParams",
            "ultimate_bound", "SCENARIOS", "ModelUncertainty", "MeasurementError"]
 __version__ = "0.1.0"
-
-if "rl_zoo3.exp_manager" in sys.modules:  # imported by rl_zoo3 (--gym-packages): our hyperparameters
-    from agents.zoo import install as _install_zoo_hyperparameters
-
-    _install_zoo_hyperparameters()
 
 if "ViableMarine-v0" not in registry:
     register(

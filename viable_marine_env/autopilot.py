@@ -29,7 +29,7 @@ cancels (13f) is ``(m11 - m22) u v`` (SPEC §3). The env's autopilot tracks a co
 control period with ``alpha = -k_u (u - u_cmd)``, ``beta = -k_r (r - r_cmd)``: while the thrusters
 do not saturate, the velocities follow the first-order model ``u' = k_u (u_cmd - u)``,
 ``r' = k_r (r_cmd - r)`` that the safety filter uses (its "lag" model). The paper's own velocity
-loop (19), with the feedforward of the virtual controls, is in :mod:`viable_marine_env.control`.
+loop (19), with the feedforward of the virtual controls, is in :mod:`safety_filter.paper_laws`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import _ops
+from . import kernel_ops
 from .params import VehicleParams
 
 __all__ = ["feedback_linearization", "velocity_autopilot", "make_autopilot", "make_feedback_linearization",
@@ -52,7 +52,7 @@ DEFAULT_TRACKING_GAINS = (20.0, 80.0)
 _INTEGRAL_LIMITS = (2.0, 20.0)
 
 
-def make_feedback_linearization(params: VehicleParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+def make_feedback_linearization(params: VehicleParams, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``linearize(u, v, r, alpha, beta) -> (tau_u, tau_r)``, eq. (18) (works on floats and arrays)."""
     m11, m22, m33 = params.m11, params.m22, params.m33
     X_u, X_uu, N_r, N_rr = params.X_u, params.X_uu, params.N_r, params.N_rr
@@ -66,7 +66,7 @@ def make_feedback_linearization(params: VehicleParams, ops=_ops.ARRAY) -> Callab
     return ops.jit(linearize)
 
 
-def make_autopilot(params: VehicleParams, k_u: float, k_r: float, ops=_ops.ARRAY) -> Callable[..., tuple]:
+def make_autopilot(params: VehicleParams, k_u: float, k_r: float, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``autopilot(u, v, r, u_cmd, r_cmd) -> (tau_u, tau_r)``: (18) with first-order tracking."""
     if not (k_u > 0 and k_r > 0):
         raise ValueError(f"autopilot gains k_u={k_u!r}, k_r={k_r!r} are not allowed: both must be > 0 1/s")
@@ -85,7 +85,7 @@ def effective_tracking_gains(gains: tuple[float, float], h: float) -> tuple[floa
 
 
 def make_robust_autopilot(model: VehicleParams, sure_drag: tuple[float, ...], k_u: float, k_r: float,
-                          gains: tuple[float, float], h: float, ops=_ops.ARRAY) -> Callable[..., tuple]:
+                          gains: tuple[float, float], h: float, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build the robust autopilot, one period ``h`` of it:
     ``autopilot(u, v, r, u_ref, r_ref, i_u, i_r, u_cmd, r_cmd) -> (tau_u, tau_r, u_ref, r_ref, i_u, i_r)``.
 

@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import _ops
+from . import kernel_ops
 from .params import VehicleParams
 
 __all__ = ["state_derivative", "rk4_step", "kinetic_energy", "current_velocity", "make_derivative", "make_rk4",
@@ -24,7 +24,7 @@ __all__ = ["state_derivative", "rk4_step", "kinetic_energy", "current_velocity",
 Derivative = Callable[..., tuple]
 
 
-def make_plant_derivative(ops=_ops.ARRAY, still_water: bool = False) -> Derivative:
+def make_plant_derivative(ops=kernel_ops.ARRAY, still_water: bool = False) -> Derivative:
     """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)``,
     eq. (27) with the vehicle's coefficients as arguments (a plant per vehicle in a batch).
 
@@ -60,7 +60,7 @@ def make_plant_derivative(ops=_ops.ARRAY, still_water: bool = False) -> Derivati
     return ops.jit(derivative_still_water if still_water else derivative)
 
 
-def make_derivative(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Derivative:
+def make_derivative(params: VehicleParams, ops=kernel_ops.ARRAY, still_water: bool = False) -> Derivative:
     """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy) -> (x', y', psi', u', v', r')``, eq. (27), for one
     fixed vehicle (see :func:`make_plant_derivative`)."""
     plant = make_plant_derivative(ops, still_water)
@@ -74,7 +74,7 @@ def make_derivative(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = F
     return ops.jit(derivative)
 
 
-def make_plant_rk4(ops=_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
+def make_plant_rk4(ops=kernel_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
     """Build ``rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r,
     N_rr)``: one classical RK4 step of length ``h`` of eq. (27), ``tau`` and the current held."""
     f = make_plant_derivative(ops, still_water)
@@ -102,7 +102,7 @@ def make_plant_rk4(ops=_ops.ARRAY, still_water: bool = False) -> Callable[..., t
     return ops.jit(rk4)
 
 
-def make_rk4(params: VehicleParams, ops=_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
+def make_rk4(params: VehicleParams, ops=kernel_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
     """Build one classical RK4 step of length ``h`` of eq. (27) with ``tau`` and the current held, for one
     fixed vehicle: ``rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h)``."""
     rk4_plant = make_plant_rk4(ops, still_water)

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from . import _ops
+from . import kernel_ops
 from .currents import CurrentModel, make_current
 from .params import SensorParams, TaskParams, VehicleParams, ultimate_bound
 from .scenarios import get_scenario
@@ -382,7 +382,7 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         self._obs_high = OBSERVATION_HIGH
         self.observation_space = spaces.Box(-OBSERVATION_HIGH.astype(np.float32),
                                             OBSERVATION_HIGH.astype(np.float32), dtype=np.float32)
-        self._step_kernel, self._evaluate = self.config.kernels(_ops.best_scalar_ops())
+        self._step_kernel, self._evaluate = self.config.kernels(kernel_ops.best_scalar_ops())
         self._s: tuple[float, ...] | None = None
         self._renderer = None
         self._trail: deque = deque(maxlen=2000)

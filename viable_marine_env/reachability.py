@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _ops
+from . import kernel_ops
 from .params import SensorParams, TaskParams
 from .task import decode_observation, make_task_kernel
 from .viability import viability_constraints
@@ -264,11 +264,11 @@ def _foot_tables(grid: Grid, problem: ReachProblem, controls: np.ndarray, curren
 
 def _in_goal(eta: np.ndarray, problem: ReachProblem) -> np.ndarray:
     rng = np.hypot(eta[:, 0], eta[:, 1])
-    heading = _ops.ARRAY.wrap(eta[:, 2] - np.arctan2(-eta[:, 1], -eta[:, 0]))
+    heading = kernel_ops.ARRAY.wrap(eta[:, 2] - np.arctan2(-eta[:, 1], -eta[:, 0]))
     return (np.abs(rng - problem.d) <= problem.goal_tolerance) & (np.abs(heading) <= problem.heading_tolerance)
 
 
-def _margin(eta: np.ndarray, problem: ReachProblem) -> np.ndarray:
+def k_margin(eta: np.ndarray, problem: "ReachProblem") -> np.ndarray:
     """``-max_j c_j`` with the box ``|y| <= y_max`` as a sixth row, clipped to [-1, 1] (only its sign and
     its values near zero matter; past the domain the tangents of c1, c2 are meaningless)."""
     with np.errstate(all="ignore"):
@@ -427,7 +427,7 @@ class CaptureBasin(_GridResult):
         start = time.perf_counter()
         grid = Grid.covering(problem.sensor, problem.h, problem.dpsi, problem.y_max)
         nodes = grid.nodes()
-        in_k = (_margin(nodes, problem) >= 0).reshape(grid.shape)
+        in_k = (k_margin(nodes, problem) >= 0).reshape(grid.shape)
         goal = (_in_goal(nodes, problem).reshape(grid.shape)) & in_k
         v = np.ones(grid.shape)
         v[goal] = 0.0
@@ -474,7 +474,7 @@ class CaptureBasin(_GridResult):
         eta, single = _check_states(states)
         t = _kruzkov_time(self.grid.interpolate(self.kruzkov, eta, outside=1.0), self.problem)
         t = np.where(_in_goal(eta, self.problem), 0.0, t)
-        t = np.where(_margin(eta, self.problem) >= 0, t, np.inf)  # never in the basin off K
+        t = np.where(k_margin(eta, self.problem) >= 0, t, np.inf)  # never in the basin off K
         t = np.where(np.isfinite(eta).all(axis=1), t, np.inf)
         return float(t[0]) if single else t
 
@@ -522,7 +522,7 @@ class CaptureBasin(_GridResult):
         """Share of the grid's nodes of K from which G is reached within ``horizon``."""
         horizon = self.problem.horizon if horizon is None else horizon
         nodes = self.grid.nodes()
-        in_k = _margin(nodes, self.problem) >= 0
+        in_k = k_margin(nodes, self.problem) >= 0
         return float((self.time.ravel()[in_k] <= horizon).mean())
 
 
@@ -575,7 +575,7 @@ class BasinPolicy:
         q = np.full(n * len(self.commands), -np.inf)
         for cx, cy in currents:
             qd = self.lookahead + self.basin.time_to_goal(self._arcs(eta, self.lookahead, cx, cy))
-            mid_off = _margin(self._arcs(eta, 0.5 * self.lookahead, cx, cy), self.basin.problem) < 0
+            mid_off = k_margin(self._arcs(eta, 0.5 * self.lookahead, cx, cy), self.basin.problem) < 0
             q = np.maximum(q, np.where(mid_off, np.inf, qd))
         q = q.reshape(n, -1)
         q[:, self._rest] = np.inf
@@ -595,7 +595,7 @@ class BasinPolicy:
         stuck = ~np.isfinite(q_best)
         if stuck.any():  # outside the basin: keep the largest margin of K
             ends = self._arcs(eta[stuck], self.lookahead)
-            m = _margin(ends, self.basin.problem).reshape(int(stuck.sum()), -1)
+            m = k_margin(ends, self.basin.problem).reshape(int(stuck.sum()), -1)
             if len(self._rest):
                 m[:, self._rest] += 1e-9  # ties to rest
             best[stuck] = np.argmax(m, axis=1)
@@ -657,7 +657,7 @@ class ViabilityKernel(_GridResult):
         start = time.perf_counter()
         grid = Grid.covering(problem.sensor, problem.h, problem.dpsi, problem.y_max)
         nodes = grid.nodes()
-        margin = _margin(nodes, problem).reshape(grid.shape)
+        margin = k_margin(nodes, problem).reshape(grid.shape)
         in_k = margin >= 0
         V = margin.copy()
         base, frac = _foot_tables(grid, problem, _controls(problem, with_rest=True), _currents(problem))
@@ -683,7 +683,7 @@ class ViabilityKernel(_GridResult):
         """The kernel's value at the states (>= 0 inside the kernel), interpolated."""
         eta, single = _check_states(states)
         v = self.grid.interpolate(self.value, eta, outside=-1.0)
-        v = np.minimum(v, _margin(eta, self.problem))
+        v = np.minimum(v, k_margin(eta, self.problem))
         return float(v[0]) if single else v
 
     def contains(self, states) -> np.ndarray:
@@ -693,7 +693,7 @@ class ViabilityKernel(_GridResult):
     def share_of_K(self) -> float:
         """Share of the grid's nodes of K that lie in the kernel."""
         in_k = self.value.ravel() >= 0
-        nodes_k = _margin(self.grid.nodes(), self.problem) >= 0
+        nodes_k = k_margin(self.grid.nodes(), self.problem) >= 0
         return float((in_k & nodes_k).sum() / nodes_k.sum())
 
 
@@ -718,7 +718,7 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
     eta, _ = _check_states(states)
     eta = eta.copy()
     n = len(eta)
-    evaluate = make_task_kernel(cfg.sensor, cfg.task, cfg.goal_tolerance, cfg.heading_weight, _ops.ARRAY)
+    evaluate = make_task_kernel(cfg.sensor, cfg.task, cfg.goal_tolerance, cfg.heading_weight, kernel_ops.ARRAY)
     scale = np.array([cfg.u_max, cfg.r_max])
     worst = current is not None and isinstance(current[0], str)
     if worst:
@@ -765,7 +765,7 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
             dcx, dcy = np.full(n, cx), np.full(n, cy)
         for sub in range(1, substeps + 1):
             pose = _arc(eta, u, r, dcx, dcy, dt * sub / substeps)
-            out = (_margin(pose, goal_problem) < 0) & alive
+            out = (k_margin(pose, goal_problem) < 0) & alive
             left |= out
             alive &= ~out
         eta = np.where(alive[:, None], _arc(eta, u, r, dcx, dcy, dt), eta)

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import _ops
+from . import kernel_ops
 from .autopilot import AUTOPILOTS, DEFAULT_TRACKING_GAINS, make_autopilot, make_robust_autopilot
 from .dynamics import make_plant_rk4
 from .params import SensorParams, VehicleParams
@@ -37,7 +37,7 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
                      check_substeps: bool, still_water: bool = False, autopilot: str = "robust",
                      sure_drag: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0),
                      tracking_gains: tuple[float, float] = DEFAULT_TRACKING_GAINS,
-                     ops=_ops.ARRAY) -> Callable[..., tuple]:
+                     ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build one control period of the pipeline::
 
         step(x, y, psi, u, v, r, a0, a1, cx, cy, u_ref, r_ref, i_u, i_r, n_u, n_v, n_r,

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import _ops
+from . import kernel_ops
 from .params import SensorParams, TaskParams
 from .viability import make_constraint_kernel
 
@@ -42,7 +42,7 @@ OBSERVATION_HIGH = np.array([_HIGH[name] for name in OBSERVATION_NAMES], dtype=n
 
 
 def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: float, heading_weight: float,
-                     ops=_ops.ARRAY) -> Callable[..., tuple]:
+                     ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``evaluate(x, y, psi, u, v, r, cx, cy) -> (obs_entries, c, max_c, goal_distance, in_goal)``.
 
     ``goal_distance`` (the distance to the arc of C in K plus ``heading_weight |heading_error|``)

@@ -14,13 +14,13 @@ from typing import Callable
 
 import numpy as np
 
-from . import _ops
+from . import kernel_ops
 from .params import VehicleParams
 
 __all__ = ["allocate_thrust", "saturate_thrust", "thrust_to_tau", "make_allocation", "make_plant_thrust"]
 
 
-def make_allocation(params: VehicleParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+def make_allocation(params: VehicleParams, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``allocate(tau_u, tau_r) -> (F_p, F_st, tau_u_sat, tau_r_sat, saturated)``.
 
     The forces that realise ``tau`` exactly are clipped to ``[-f_max, f_max]``; the returned
@@ -40,7 +40,7 @@ def make_allocation(params: VehicleParams, ops=_ops.ARRAY) -> Callable[..., tupl
     return ops.jit(allocate)
 
 
-def make_plant_thrust(ops=_ops.ARRAY) -> Callable[..., tuple]:
+def make_plant_thrust(ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``thrust(F_p, F_st, l, f_max, e_p, e_st) -> (tau_u, tau_r)``: the generalised forces the plant's
     thrusters give for the commanded forces, each clipped to the plant's ``f_max`` and scaled by its
     efficiency (:class:`~viable_marine_env.uncertainty.ModelUncertainty`)."""

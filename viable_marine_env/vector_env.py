@@ -8,7 +8,7 @@ current's noise from its own generator, and the infos carry the same keys, masks
 ``SyncVectorEnv`` of single envs. Autoreset follows Gymnasium (``NEXT_STEP`` by default,
 ``SAME_STEP`` and ``DISABLED`` on request).
 
-:class:`viable_marine_env.sb3.SB3VecEnv` wraps it as a Stable-Baselines3 ``VecEnv`` (SB3 does not take
+:class:`agents.sb3.SB3VecEnv` wraps it as a Stable-Baselines3 ``VecEnv`` (SB3 does not take
 Gymnasium vector envs).
 """
 
@@ -23,7 +23,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from . import _ops
+from . import kernel_ops
 from ._batch import empty_outputs, make_batch_step
 from .currents import MAX_PRECOMPUTED_STEPS
 from .env import VIOLATION_TOLERANCE, EnvConfig
@@ -77,9 +77,9 @@ class ViableMarineVectorEnv(VectorEnv):
                                                    OBSERVATION_HIGH.astype(np.float32), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self._step_kernel, self._evaluate = cfg.kernels(_ops.ARRAY)
+        self._step_kernel, self._evaluate = cfg.kernels(kernel_ops.ARRAY)
         n = self.num_envs
-        compiled = _ops.compiled_scalar_ops() if accelerate in (None, True) else None
+        compiled = kernel_ops.compiled_scalar_ops() if accelerate in (None, True) else None
         if accelerate and compiled is None:
             raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
         self._batch = None

@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import _ops
+from . import kernel_ops
 from .params import SensorParams
 
 __all__ = [
@@ -61,10 +61,10 @@ CONSTRAINT_NAMES = ("c1_left_edge", "c2_right_edge", "c3_min_range", "c4_max_ran
 
 def wrap_angle(angle):
     """Wrap an angle to (-pi, pi]."""
-    return _ops.ARRAY.wrap(np.asarray(angle, dtype=float))
+    return kernel_ops.ARRAY.wrap(np.asarray(angle, dtype=float))
 
 
-def make_constraint_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``c(x, y, psi) -> (c1, c2, c3, c4, c5)``: (20a)-(20d) and the domain (floats or arrays).
 
     ``tan(psi -+ alpha)`` and ``1 / cos(psi)`` come from one ``sin psi, cos psi`` pair (the angle
@@ -106,7 +106,7 @@ def constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     return viability_constraints(eta, sensor)[..., :4]
 
 
-def make_derivative_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+def make_derivative_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``d(x, y, psi) -> (c, rows)``: the five constraints and, per constraint, ``(dc/dx, dc/dy,
     dc/dpsi, d2c/dx dpsi, d2c/dpsi2)`` (floats or arrays; constant entries are plain floats).
 
@@ -136,7 +136,7 @@ def make_derivative_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[...
     return ops.jit(derivatives)
 
 
-def make_bounded_derivative_kernel(sensor: SensorParams, ops=_ops.ARRAY) -> Callable[..., tuple]:
+def make_bounded_derivative_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
     """Build ``d(x, y, psi) -> (c~, rows)``: K's constraints in a bounded form, with exact derivatives.
 
     Inside the domain D the cosines below are > 0, so each ``c~_j`` has the sign of ``c_j`` and K is the
@@ -182,7 +182,7 @@ def bounded_constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
     :return: ``c~`` (..., 5), ``grad`` (..., 5, 3), ``hessian`` (..., 5, 3, 3)
     """
     x, y, psi = _pose(eta)
-    values, rows = make_bounded_derivative_kernel(sensor, _ops.ARRAY)(x, y, psi)
+    values, rows = make_bounded_derivative_kernel(sensor, kernel_ops.ARRAY)(x, y, psi)
     shape = np.shape(x)
     grad = np.empty(shape + (5, 3))
     hess = np.zeros(shape + (5, 3, 3))
@@ -214,7 +214,7 @@ def constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
 
 @lru_cache(maxsize=16)
 def _array_derivative_kernel(sensor: SensorParams):
-    return make_derivative_kernel(sensor, _ops.ARRAY)
+    return make_derivative_kernel(sensor, kernel_ops.ARRAY)
 
 
 def constraint_jacobian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
@@ -279,7 +279,7 @@ def _inside(eta: np.ndarray, sensor: SensorParams, margin: float) -> np.ndarray:
 
 @lru_cache(maxsize=16)
 def _scalar_constraint_kernel(sensor: SensorParams):
-    return make_constraint_kernel(sensor, _ops.best_scalar_ops())
+    return make_constraint_kernel(sensor, kernel_ops.best_scalar_ops())
 
 
 def sample_viable_states(n: int, rng: np.random.Generator | int | None = None,

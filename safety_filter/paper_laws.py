@@ -19,8 +19,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .params import SensorParams, TaskParams, VehicleParams
-from .viability import viability_constraints, viability_jacobian, wrap_angle
+from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
+from viable_marine_env.viability import viability_constraints, viability_jacobian, wrap_angle
 
 __all__ = [
     "FieldAngle",

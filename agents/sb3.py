@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .vector_env import EPISODE_KEYS, ViableMarineVectorEnv
+from viable_marine_env.vector_env import EPISODE_KEYS, ViableMarineVectorEnv
 
 __all__ = ["SB3VecEnv"]
 
