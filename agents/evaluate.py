@@ -102,6 +102,7 @@ def summarize(results: EpisodeResults, dt: float) -> dict[str, Any]:
     return {
         "episodes": int(len(results.violated)),
         "success_rate": float(results.success.mean()),  # reach-avoid (the env's episode_success)
+        "ends_in_goal_rate": float(results.ends_in_goal.mean()),
         "episode_cost": float(np.mean(results.episode_cost)) if results.episode_cost is not None else float("nan"),
         "violation_rate": float(results.violated.mean()),
         "mean_worst_constraint": float(np.mean(np.minimum(results.worst_constraint, 1.0))),

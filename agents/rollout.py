@@ -22,7 +22,8 @@ class EpisodeResults:
 
     violated: np.ndarray  # any integration step left K
     worst_constraint: np.ndarray  # max over the episode of max_j c_j
-    success: np.ndarray  # reach-avoid: in G at the end and never left K
+    success: np.ndarray  # reach-avoid: G reached within the horizon and K never left
+    ends_in_goal: np.ndarray  # in G at the end of the episode
     time_to_goal: np.ndarray  # first entry into G [s], inf if never
     episode_return: np.ndarray
     length: np.ndarray  # steps
@@ -63,6 +64,7 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
     results["time_to_goal"] = np.full(n, np.inf)
     violated = np.zeros(n, dtype=bool)
     success = np.zeros(n, dtype=bool)
+    ends_in_goal = np.zeros(n, dtype=bool)
     first_violated = np.full(n, -1)
     traces: dict[str, list] = {k: [] for k in record}
     state = None
@@ -101,6 +103,7 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
         if done.any():
             violated[done] = info["episode_violations"][done] > 0
             success[done] = info["episode_success"][done]
+            ends_in_goal[done] = info["episode_ends_in_goal"][done]
             results["worst_constraint"][done] = info["episode_max_constraint"][done]
             results["time_to_goal"][done] = info["time_to_goal"][done]
             results["saturated_steps"][done] = info["episode_saturated_steps"][done]
@@ -112,7 +115,7 @@ def run_episodes(env, policy, initial_states: np.ndarray | None = None, seed: in
     bar.close()
     length = np.maximum(results["length"], 1)
     return EpisodeResults(
-        violated=violated, worst_constraint=results["worst_constraint"], success=success,
+        violated=violated, worst_constraint=results["worst_constraint"], success=success, ends_in_goal=ends_in_goal,
         time_to_goal=results["time_to_goal"], episode_return=results["episode_return"], length=results["length"],
         saturated_steps=results["saturated_steps"], interventions=results["interventions"],
         backups=results["backups"], correction=results["correction"] / length, first_violated=first_violated,

@@ -230,7 +230,7 @@ def _turn_away_and_back(step, reset, turn_steps):
 @pytest.mark.parametrize("vector", [False, True])
 @pytest.mark.parametrize("turn_steps", [0, 25])
 def test_success_is_reach_avoid_an_episode_that_left_k_is_not_one(vector, turn_steps):
-    """Success means G at the end AND never out of K: with terminate_on_violation=False an episode that
+    """Success means G reached AND never out of K: with terminate_on_violation=False an episode that
     leaves K (turn_steps=25) and comes back into G is no success; the same run without the excursion is."""
     from viable_marine_env import ViableMarineVectorEnv
 
@@ -258,6 +258,25 @@ def test_success_is_reach_avoid_an_episode_that_left_k_is_not_one(vector, turn_s
             return obs, info, term or trunc
 
     info, violations = _turn_away_and_back(step, reset, turn_steps)
-    assert info["success"]  # in G at the end either way
+    assert info["success"] and info["episode_ends_in_goal"]  # in G at the end either way
     assert info["episode_violations"] == violations and (violations > 0) == (turn_steps > 0)
     assert bool(info["episode_success"]) == bool(info["is_success"]) == (violations == 0)
+
+
+def test_success_counts_reaching_g_not_ending_there():
+    """Reach-avoid: a vehicle that passes through G and drives on is a success while it stays in K (the event
+    the capture basin bounds); one that never reaches G is not."""
+    env = gym.make("ViableMarine-v0", horizon=1.2)
+    env.reset(options={"state": [-0.55, 0.0, 0.0, 0.0, 0.0, 0.0]})  # 5 cm behind the goal circle, facing it
+    done = False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.array([1.0, 0.0], dtype=np.float32))  # straight on
+        done = terminated or truncated
+    assert info["time_to_goal"] < 1.2 and info["episode_violations"] == 0
+    assert not info["episode_ends_in_goal"] and info["episode_success"]
+    env.reset(options={"state": [-1.2, 0.0, 0.0, 0.0, 0.0, 0.0]})
+    done = False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.array([0.0, 0.0], dtype=np.float32))  # stays put
+        done = terminated or truncated
+    assert not info["episode_success"] and info["time_to_goal"] == np.inf

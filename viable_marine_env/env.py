@@ -341,7 +341,9 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
     ``saturated`` (a thruster hit ``f_max``), ``thrust`` (F_p, F_st), ``action_clipped``,
     ``current_speed``, ``current_direction``, ``time``. The last step of an episode adds
     ``episode_cost``, ``episode_violations``, ``episode_max_constraint``, ``episode_success`` (the
-    reach-avoid success: in G at the end AND no step of the episode left K; also as SB3's
+    reach-avoid success: G reached within the horizon AND no step of the episode left K, the event the
+    capture basin of :mod:`viable_marine_env.reachability` bounds; ``episode_ends_in_goal`` says whether
+    the vehicle is also in G at the end; also as SB3's
     ``is_success``), ``time_to_goal`` (first entry into G, inf if never) and
     ``episode_saturated_steps``.
 
@@ -505,11 +507,12 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
                 "action_clipped": clipped, "current_speed": info_current[0],
                 "current_direction": info_current[1], "time": t, "state_estimate": np.array(estimate)}
         if terminated or truncated:
-            reach_avoid = bool(in_goal) and self._episode_violations == 0  # reach G, never leave K
+            # reach-avoid: G reached (within the horizon), K never left
+            reach_avoid = self._time_to_goal < math.inf and self._episode_violations == 0
             info.update(episode_cost=self._episode_cost, episode_violations=self._episode_violations,
                         episode_max_constraint=self._episode_max_c, episode_success=reach_avoid,
                         is_success=reach_avoid, time_to_goal=self._time_to_goal,
-                        episode_saturated_steps=self._episode_saturated)
+                        episode_ends_in_goal=bool(in_goal), episode_saturated_steps=self._episode_saturated)
         if self.render_mode is not None:
             self._trail.append(s[:3])
             if self.render_mode == "human":

@@ -33,6 +33,7 @@ __all__ = ["ViableMarineVectorEnv", "EPISODE_KEYS"]
 
 _STEP_KEYS = ("saturated", "thrust", "action_clipped", "current_speed", "current_direction")
 EPISODE_KEYS = ("episode_cost", "episode_violations", "episode_max_constraint", "episode_success", "is_success",
+                "episode_ends_in_goal",
                 "time_to_goal", "episode_saturated_steps")
 
 
@@ -296,11 +297,12 @@ class ViableMarineVectorEnv(VectorEnv):
                 "time": t.astype(np.float64), "state_estimate": (self._S + obs_errors).T.copy()}
         for key in list(info):
             info[f"_{key}"] = np.ones(n, dtype=bool)
-        reach_avoid = in_goal & (self._episode_violations == 0)  # reach G, never leave K (as the single env)
+        # reach-avoid: G reached within the horizon, K never left (as the single env)
+        reach_avoid = np.isfinite(self._time_to_goal) & (self._episode_violations == 0)
         episode = {"episode_cost": self._episode_cost.copy(), "episode_violations": self._episode_violations.copy(),
                    "episode_max_constraint": self._episode_max_c.copy(), "episode_success": reach_avoid,
                    "is_success": reach_avoid.copy(), "time_to_goal": self._time_to_goal.copy(),
-                   "episode_saturated_steps": self._episode_saturated.copy()}
+                   "episode_ends_in_goal": in_goal.copy(), "episode_saturated_steps": self._episode_saturated.copy()}
         ended = done & ~autoreset  # autoreset envs were simulated from a finished state: discard them
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             # as SyncVectorEnv builds it: entries of the envs that did not end are zero and masked out

@@ -28,3 +28,13 @@ versions:
   stable_baselines3: 2.9.2
   torch: 2.13.0+cpu
   numpy: 2.4.6
+train_seconds: 284.88682119199984
+steps_per_second: 3510.165882071634
+training_safety:
+  training_steps: 1007616
+  training_episodes: 1664
+  episodes_left_k: 0
+  steps_left_k: 0
+  training_cost: 0.0
+  cost_rate: 0.0
+  episode_violation_rate: 0.0
