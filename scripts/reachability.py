@@ -194,10 +194,20 @@ def main(argv=None) -> None:
                  f"{kern.share_of_K():.4f}; {inside.mean():.4f} of {len(kern_starts)} uniform starts in K "
                  f"({kern.info['sweeps']} sweeps, converged: {kern.info['converged']}) | "
                  + " | ".join([""] * len(BINS)) + " |")
+    # the filter's invariant set is {h <= 0} (h = c + tau (c' + worst current)): at rest near a boundary the
+    # worst current can carry the vehicle out before its lagging velocities answer (the kinematic kernel
+    # ignores the lag), so its guarantee is for the starts with h <= 0
+    barrier = QPSafetyFilter.from_env(ViableMarineVectorEnv(1, current=(0.05, 0.0))).model.rows(ks).barrier
+    invariant = barrier.max(axis=1) <= 0.0
     for name, st in kept.items():
+        every = st.all(axis=0)
         lines.append(f"| QP filter, {len(ks)} kernel starts at rest x 8 constant currents of 0.05 m/s, {name}: share "
                      f"of episodes kept in K (30 s) | {st.mean():.3f}; starts kept in K in every direction: "
-                     f"{st.all(axis=0).mean():.3f} | " + " | ".join([""] * len(BINS)) + " |")
+                     f"{every.mean():.3f}; of the {int(invariant.sum())} starts in the filter's invariant set "
+                     f"(h <= 0): {every[invariant].mean():.3f}; of the {int((~invariant).sum())} with h > 0: "
+                     f"{every[~invariant].mean() if (~invariant).any() else float('nan'):.3f} | "
+                     + " | ".join([""] * len(BINS)) + " |")
+    data["kernel_invariant_starts"] = int(invariant.sum())
     data["kernel"] = {"share_of_K": kern.share_of_K(), "share_of_starts": float(inside.mean()), "info": kern.info,
                       "kept": {k: v.tolist() for k, v in kept.items()}}
 
