@@ -11,7 +11,7 @@ ground, which carries the current into ``phi_dot``), and work in either action t
 the exact time derivative of their virtual controls as feedforward. The laws are those of
 :mod:`safety_filter.paper_laws`, shared with :class:`safety_filter.SwitchingFilter`.
 
-Choices the paper leaves open (SPEC §3, §8): when two sigma_j < 1 at once, the viable law of
+Choices the paper leaves open (docs/model.md): when two sigma_j < 1 at once, the viable law of
 ``argmin_j sigma_j`` (ties to the lowest j); ``sigma_j = 0`` when ``c_j > 0``; the final switch is
 permanent once inside the ball ``| ||r|| - d | <= final_ball`` (+ r_b under a current); gains of
 :class:`~viable_marine_env.params.TaskParams` (k1 = 0.15 m/s, mu = 2 1/m, k2 = 0.4, k_u = 2,

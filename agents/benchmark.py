@@ -1,4 +1,4 @@
-"""The benchmark of filtered vs unfiltered policies (SPEC §7): train, evaluate, tabulate, plot.
+"""The benchmark of filtered vs unfiltered policies (docs/training.md): train, evaluate, tabulate, plot.
 
     python -m agents.benchmark --quick --out results/quick          # a few minutes: the README's main job
     python -m agents.benchmark --out results/full --workers 2        # the full grid (see the README for its time)

@@ -7,7 +7,7 @@
 tried in turn), ``analytic:convergent``, ``analytic:switching``, ``random`` or ``adversarial``. The
 starts are ``sample_viable_states(episodes, seed, margin=0.05)``, the same for every policy; with
 ``--paper-scenarios`` the paper's named starts are added. Writes ``episodes.csv`` (one row per
-episode) and ``summary.json`` (the metrics of SPEC §7) to ``--out``.
+episode) and ``summary.json`` (the metrics of docs/training.md) to ``--out``.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def _make_env(n: int, filter_kind: str, scenario: str, env_kwargs: dict | None):
 def evaluate(policy_spec: str, filter_kind: str = "none", scenario: str = "nominal", episodes: int = 100,
              seed: int = 0, paper_scenarios: bool = False, env_kwargs: dict | None = None,
              progress: bool = False) -> tuple[EpisodeResults, dict[str, Any]]:
-    """Run ``episodes`` episodes of a policy (one per start) and summarise them (SPEC §7)."""
+    """Run ``episodes`` episodes of a policy (one per start) and summarise them (docs/training.md, metrics)."""
     from viable_marine_env import SCENARIOS as NAMED
     from viable_marine_env.viability import sample_viable_states
 
@@ -96,7 +96,7 @@ def evaluate(policy_spec: str, filter_kind: str = "none", scenario: str = "nomin
 
 
 def summarize(results: EpisodeResults, dt: float) -> dict[str, Any]:
-    """The metrics of SPEC §7 over the episodes of one evaluation."""
+    """The metrics of docs/training.md over the episodes of one evaluation."""
     steps = max(float(results.length.sum()), 1.0)
     reached = np.isfinite(results.time_to_goal) & results.success
     return {

@@ -1,6 +1,6 @@
 """Simple reference policies with SB3's ``predict`` signature: random, adversarial, constant.
 
-They stress a safety filter (SPEC §7): the adversary always pushes toward the nearest boundary of K.
+They stress a safety filter (docs/campaigns.md): the adversary always pushes toward the nearest boundary of K.
 """
 
 from __future__ import annotations

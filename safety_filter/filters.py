@@ -1,6 +1,6 @@
 """Safety filters: any commanded (u_r, r) in, a viable command out, with a fixed diagnostics dict.
 
-- :class:`QPSafetyFilter`: the projection onto the regulation map (SPEC §4): the closest command,
+- :class:`QPSafetyFilter`: the projection onto the regulation map (docs/filter.md): the closest command,
   in the weighted norm, that meets every row of a :class:`~safety_filter.model.ConstraintModel`.
 - :class:`SwitchingFilter`: the paper's switching law (26)/(33) applied to any command, the baseline.
 
@@ -76,7 +76,7 @@ def _unbatch(w, info, single):
 
 
 class QPSafetyFilter:
-    """Projection of any command onto the viable controls (the regulation map R_K, SPEC §4).
+    """Projection of any command onto the viable controls (the regulation map R_K, docs/filter.md).
 
     ``min (w - w_cmd)^T W (w - w_cmd)`` s.t. the model's rows ``A w <= b`` and the command bounds.
 

@@ -1,7 +1,7 @@
 """Constraint models: what a safety filter needs to know about a system, and the marine vehicle's.
 
 A :class:`ConstraintModel` turns a batch of states into the linear rows ``A w <= b`` that a command
-``w`` must satisfy (the regulation map R_K generalised to all of K, SPEC §4), plus the constraint
+``w`` must satisfy (the regulation map R_K generalised to all of K, docs/filter.md), plus the constraint
 values for diagnostics. The filter (:mod:`safety_filter.filters`) knows nothing else about the
 system: any control-affine model with barrier-type constraints plugs in.
 
@@ -77,7 +77,7 @@ class ConstraintModel(Protocol):
 
 
 class MarineConstraintModel:
-    """The marine vehicle of eq. (27) in the viability set K (20) with its domain (SPEC §3-§4).
+    """The marine vehicle of eq. (27) in the viability set K (20) with its domain (docs/model.md, docs/filter.md).
 
     :param vehicle: the vehicle (its sway dynamics (27e) enter the rows)
     :param sensor: the sensor that defines K
@@ -184,7 +184,7 @@ class MarineConstraintModel:
         self._key = self._make_key()  # the kernels' parameters: fixed at construction (build a new model)
 
     def rows(self, states: np.ndarray, accelerate: bool | None = None) -> Rows:
-        """The rows of eq. (21)-(22)/(31) generalised to all of K (SPEC §4), for states ``(N, 6)``.
+        """The rows of eq. (21)-(22)/(31) generalised to all of K (docs/filter.md), for states ``(N, 6)``.
 
         Every ``c_j`` is affine in x and y: its Hessian has only the entries ``h_xpsi`` and
         ``h_psipsi``, so with ``q = (x', y', psi')`` through the water, ``H q = (h_xpsi q_psi, 0,

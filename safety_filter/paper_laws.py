@@ -6,9 +6,9 @@ filter (:class:`safety_filter.SwitchingFilter`). Every law returns its value and
 loop (19) needs it, its exact time derivative by the chain rule (no finite differences). The time
 derivative of the heading law depends on the accelerations too (through ``phi_dot``, which depends
 on the velocities): the loop passes ``p_ddot``, the acceleration over ground, which it knows once
-the surge acceleration ``alpha`` is chosen (SPEC §3: the printed (19) drops this term).
+the surge acceleration ``alpha`` is chosen (docs/model.md, misprints: the printed (19) drops this term).
 
-Conventions (SPEC §3): angle errors wrapped to (-pi, pi]; ``sgn(0) = +1`` as in (17a);
+Conventions (docs/model.md, choices the paper leaves open): angle errors wrapped to (-pi, pi]; ``sgn(0) = +1`` as in (17a);
 ``sigma_j = 0`` when ``c_j > 0``; ``j* = argmin_j sigma_j``, ties to the lowest j; ``phi_dot`` from
 the true ``eta_dot`` (the current included). Arrays are (N,) (scalars work too).
 """
@@ -134,7 +134,7 @@ def convergent_law(eta, p_dot, task: TaskParams = TaskParams(), p_ddot=None, psi
 
 def goal_circle_point(x, y, task: TaskParams = TaskParams()):
     """The point ``r_d = -d (cos psi_d, sin psi_d)``, ``psi_d = atan2(-y, -x)``, of the circle C seen
-    from the vehicle: ``r_d = d r / |r|`` (the print of (25)/(34) has the sign wrong, SPEC §3)."""
+    from the vehicle: ``r_d = d r / |r|`` (the print of (25)/(34) has the sign wrong, docs/model.md, misprints)."""
     norm = np.maximum(np.hypot(x, y), _EPS)
     return task.d * x / norm, task.d * y / norm
 

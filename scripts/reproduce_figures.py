@@ -1,4 +1,4 @@
-"""Reproduce the paper's Figs. 3-5, 7-10 and 13 with the scenarios of SPEC §8 (dt = 0.01, thrust actions).
+"""Reproduce the paper's Figs. 3-5, 7-10 and 13 with the scenarios of docs/figures.md (dt = 0.01, thrust actions).
 
     python -m scripts.reproduce_figures --out docs/figures
 

@@ -1,4 +1,4 @@
-"""Parameters: SPEC §2/§8 defaults, and every impossible value rejected with a clear message."""
+"""Parameters: the defaults of docs/model.md, and every impossible value rejected with a clear message."""
 
 import math
 

@@ -77,7 +77,7 @@ def test_hessian_matches_central_differences_of_the_jacobian(rng):
 
 
 def test_printed_psi_entries_of_grad_c3_c4_are_misprints():
-    """(22b)-(22c) print x; the exact entries are +-x tan(psi) sec(psi) (SPEC §3)."""
+    """(22b)-(22c) print x; the exact entries are +-x tan(psi) sec(psi) (docs/model.md, misprints)."""
     eta = np.array([-1.0, 0.1, 0.4])
     jac = constraint_jacobian(eta, S)
     exact = -1.0 * math.tan(0.4) / math.cos(0.4)

@@ -25,7 +25,7 @@ Eq. (18) (and (29) with a current) cancels the surge and yaw dynamics (13d), (13
     tau_r = m33 beta - (m11 - m22) u v - N_r r - N_{r|r|} |r| r          (18b)
 
 so that ``u' = alpha`` and ``r' = beta``. (18b) is printed with ``(m11 - m22) u r``; the term that
-cancels (13f) is ``(m11 - m22) u v`` (SPEC §3). The env's autopilot tracks a command held over a
+cancels (13f) is ``(m11 - m22) u v`` (docs/model.md, misprints). The env's autopilot tracks a command held over a
 control period with ``alpha = -k_u (u - u_cmd)``, ``beta = -k_r (r - r_cmd)``: while the thrusters
 do not saturate, the velocities follow the first-order model ``u' = k_u (u_cmd - u)``,
 ``r' = k_r (r_cmd - r)`` that the safety filter uses (its "lag" model). The paper's own velocity

@@ -141,7 +141,7 @@ class EnvConfig:
         self.substeps = int(substeps)
         self.action_type = action_type
         self.u_max, self.r_max = positive("u_max", u_max), positive("r_max", r_max)
-        if autopilot_gains is None:  # the gains of the paper's velocity loop (19), SPEC §8
+        if autopilot_gains is None:  # the gains of the paper's velocity loop (19), docs/model.md
             autopilot_gains = (task.k_u, task.k_r)
         self.k_u, self.k_r = (positive("autopilot_gains[0] (k_u)", autopilot_gains[0]),
                               positive("autopilot_gains[1] (k_r)", autopilot_gains[1]))

@@ -1,4 +1,4 @@
-"""Parameters of the vehicle, the sensor and the task (SPEC §2 and §8).
+"""Parameters of the vehicle, the sensor and the task (docs/model.md, the parameter set).
 
 All three are frozen dataclasses validated on construction: an impossible value raises a
 ``ValueError`` that names the parameter, its value and the allowed range. They are hashable, so the
@@ -29,7 +29,7 @@ def _check_finite(obj: object) -> None:
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """3-DOF surge/sway/yaw model of eq. (13)/(27); defaults: VideoRay Pro III micro-ROV (SPEC §2).
+    """3-DOF surge/sway/yaw model of eq. (13)/(27); defaults: VideoRay Pro III micro-ROV (docs/model.md).
 
     :param m11: surge inertia incl. added mass [kg], > 0
     :param m22: sway inertia incl. added mass [kg], > 0
@@ -90,7 +90,7 @@ class VehicleParams:
 
 @dataclass(frozen=True)
 class SensorParams:
-    """Camera and laser pointers that define the viability set K, eq. (20) (SPEC §3, §8).
+    """Camera and laser pointers that define the viability set K, eq. (20) (docs/model.md).
 
     :param alpha: half angle of view of the camera [rad], in (0, pi/2)
     :param y_T: half-width of the target on the wall x = 0 [m], > 0
@@ -118,7 +118,7 @@ class SensorParams:
 
 @dataclass(frozen=True)
 class TaskParams:
-    """Goal and gains of the paper's controllers (SPEC §5, §8).
+    """Goal and gains of the paper's controllers (docs/model.md, the parameter set).
 
     The goal set G is the circle of radius ``d`` around the target with the heading at the target
     (Section 5.3); a pose is in G within ``goal_tolerance`` of the circle and ``heading_tolerance``

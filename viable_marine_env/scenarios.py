@@ -1,4 +1,4 @@
-"""Named scenarios of the paper's figures (SPEC §8): initial states and currents.
+"""Named scenarios of the paper's figures (docs/figures.md): initial states and currents.
 
 Each scenario fixes the initial state ``[x, y, psi, u_r, v_r, r]`` (velocities zero) and, for the
 Section 6 runs, a constant current ``(V_c, beta_c)``. The paper's runs use ``dt=0.01`` and

@@ -1,4 +1,4 @@
-"""Thrust allocation and saturation: generalised forces <-> the two thrusters (SPEC §2).
+"""Thrust allocation and saturation: generalised forces <-> the two thrusters (docs/model.md).
 
 Port and starboard thrusters point forward, at a lever arm ``l`` each side of the centre line::
 

@@ -1,6 +1,6 @@
 """The viability set K of eq. (20): the target stays in the camera's view and the laser range in bounds.
 
-Constraints ``c_j(eta) <= 0`` on the pose ``eta = [x, y, psi]`` (SPEC §3)::
+Constraints ``c_j(eta) <= 0`` on the pose ``eta = [x, y, psi]`` (docs/model.md)::
 
     c1 = y - x tan(psi - alpha) + y_T          (20a)  target not past the left edge of the view
     c2 = y_T - y + x tan(psi + alpha)          (20b)  target not past the right edge
@@ -18,7 +18,7 @@ not the paper's)::
 ``|psi| < pi/2`` (20c) gives ``x <= -L_min cos(psi) < 0``.
 
 The gradients (the "Jacobian") and Hessians are exact and analytic; the printed psi-entries of
-grad c3 and grad c4 in (22b), (22c), (31c), (31d) are misprints (SPEC §3), the exact ones are
+grad c3 and grad c4 in (22b), (22c), (31c), (31d) are misprints (docs/model.md, misprints), the exact ones are
 ``+-x tan(psi) sec(psi)``. Every function takes ``eta`` of shape (3,) or (N, 3) (a full state
 (6,) / (N, 6) works too: only its first three entries are read).
 """
