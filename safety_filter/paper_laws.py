@@ -8,7 +8,7 @@ derivative of the heading law depends on the accelerations too (through ``phi_do
 on the velocities): the loop passes ``p_ddot``, the acceleration over ground, which it knows once
 the surge acceleration ``alpha`` is chosen (docs/model.md, misprints: the printed (19) drops this term).
 
-Conventions (docs/model.md, choices the paper leaves open): angle errors wrapped to (-pi, pi]; ``sgn(0) = +1`` as in (17a);
+Conventions (docs/model.md, open choices): angle errors wrapped to (-pi, pi]; ``sgn(0) = +1`` as in (17a);
 ``sigma_j = 0`` when ``c_j > 0``; ``j* = argmin_j sigma_j``, ties to the lowest j; ``phi_dot`` from
 the true ``eta_dot`` (the current included). Arrays are (N,) (scalars work too).
 """

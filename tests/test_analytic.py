@@ -32,7 +32,7 @@ def fig9():
 def test_fig5_convergent_law_leaves_k_for_a_finite_time(fig5):
     c1 = fig5.constraints[:, 0]
     outside = np.flatnonzero(c1 > 0)
-    assert len(outside) > 0 and c1.max() == pytest.approx(0.06, abs=0.01)  # an independent simulation of the paper: peak about +0.06
+    assert len(outside) > 0 and c1.max() == pytest.approx(0.06, abs=0.01)  # an independent simulation: about +0.06
     assert 1.0 < (outside[-1] - outside[0]) * 0.01 < 20.0 and np.all(c1[outside[-1] + 1:] <= 0)
     np.testing.assert_allclose(fig5.states[-1, :3], [-0.5, 0.0, 0.0], atol=1e-3)  # and still reaches eta_d
 
@@ -52,7 +52,7 @@ def test_fig7_8_switching_law_stays_in_k_and_ends_in_g(fig7):
 def test_fig9_sigma2_dips_below_one_and_the_vehicle_reaches_eta_d(fig9):
     sigma2 = fig9.sigma[:, 1]
     below = np.flatnonzero(sigma2 < 1)
-    assert len(below) > 0 and sigma2.min() == pytest.approx(0.7, abs=0.05)  # an independent simulation of the paper: dips to about 0.7
+    assert len(below) > 0 and sigma2.min() == pytest.approx(0.7, abs=0.05)  # an independent simulation: about 0.7
     assert (below[-1] - below[0]) * 0.01 > 1.0  # for a finite interval
     assert fig9.max_constraint.max() <= 1e-9
     x, y, psi = fig9.states[-1, :3]
