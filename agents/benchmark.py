@@ -31,7 +31,7 @@ import sys
 import time
 import zipfile
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -97,7 +97,6 @@ class EvalJob:
     seed: int
     episodes: int
     learned: bool = False
-    hyper: dict = field(default_factory=dict, hash=False, compare=False)
 
 
 def _run_train(job: TrainJob) -> str:

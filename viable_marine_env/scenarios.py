@@ -23,13 +23,11 @@ class Scenario:
 
     :param name: the name passed as ``scenario=`` to the env
     :param description: what the paper's figure shows from this start
-    :param controller: the law the paper runs from it
     :param current: ``None`` or a constant ``(V_c, beta_c)``
     """
 
     name: str
     description: str
-    controller: str
     current: tuple[float, float] | None = None
 
     def initial_state(self, sensor: SensorParams = SensorParams()) -> np.ndarray:
@@ -54,16 +52,16 @@ SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in [
         Scenario("paper_fig5", "Fig. 5: the convergent law (17) drives c1 above zero for a finite time "
-                 "on its way to eta_d (peak about +0.06)", "convergent"),
+                 "on its way to eta_d (peak about +0.06)"),
         Scenario("paper_fig7", "Figs. 7-8: start with c2 = c4 = 0 (target on the right edge of the view, "
-                 "at the longest range); the switching law (26) keeps every c_j <= 0 and ends in G", "switching"),
+                 "at the longest range); the switching law (26) keeps every c_j <= 0 and ends in G"),
         Scenario("paper_fig9", "Fig. 9: interior start; sigma_2 dips below 1 for a finite interval and the "
-                 "vehicle still converges to eta_d = (-0.5, 0, 0)", "switching"),
+                 "vehicle still converges to eta_d = (-0.5, 0, 0)"),
         Scenario("current", "Figs. 10, 13: constant current V_c = 0.05 m/s, beta_c = 165 deg; (28) ends r_b "
                  "from r_d, heading beta_c - pi; (33) stays in K and ends r_b from the circle C",
-                 "convergent", (0.05, math.radians(165.0))),
-        Scenario("current_150", "As 'current' with beta_c = 150 deg", "convergent", (0.05, math.radians(150.0))),
-        Scenario("current_180", "As 'current' with beta_c = 180 deg", "convergent", (0.05, math.radians(180.0))),
+                 (0.05, math.radians(165.0))),
+        Scenario("current_150", "As 'current' with beta_c = 150 deg", (0.05, math.radians(150.0))),
+        Scenario("current_180", "As 'current' with beta_c = 180 deg", (0.05, math.radians(180.0))),
     ]
 }
 
