@@ -29,6 +29,7 @@ from safety_filter.paper_laws import Law, convergent_law, field_angle, sway_acce
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams, ultimate_bound
 from viable_marine_env.task import decode_observation
 from viable_marine_env.thrusters import allocate_thrust
+from viable_marine_env.viability import NUM_PAPER_CONSTRAINTS
 
 __all__ = ["AnalyticController", "ConvergentController", "SwitchingController"]
 
@@ -166,7 +167,7 @@ class ConvergentController(AnalyticController):
         x_d, y_d, _ = self.task.eta_d
         self.last.update(u=u_c, r=r_c, phi=field_angle(eta[..., 0] - x_d, eta[..., 1] - y_d, self.task).phi)
         n = u_c.shape
-        return Law(u_c, r_c, u_dot, r_dot, np.ones(n + (4,)), np.zeros(n, dtype=int), np.ones(n))
+        return Law(u_c, r_c, u_dot, r_dot, np.ones(n + (NUM_PAPER_CONSTRAINTS,)), np.zeros(n, dtype=int), np.ones(n))
 
 
 class SwitchingController(AnalyticController):

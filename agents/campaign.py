@@ -14,7 +14,7 @@ import numpy as np
 
 from safety_filter import wrap_with_filter
 from viable_marine_env import ViableMarineVectorEnv
-from viable_marine_env.viability import sample_viable_states
+from viable_marine_env.viability import NUM_CONSTRAINTS, sample_viable_states
 
 from .analytic import ConvergentController
 from .policies import AdversarialPolicy, RandomPolicy
@@ -39,7 +39,7 @@ def _commands(name: str, env, seed: int):
 
 def first_violated_counts(first: np.ndarray) -> dict[str, int]:
     """``{"c1": n, ...}``: how many episodes left K by each constraint."""
-    return {f"c{j + 1}": int(np.sum(first == j)) for j in range(5) if np.any(first == j)}
+    return {f"c{j + 1}": int(np.sum(first == j)) for j in range(NUM_CONSTRAINTS) if np.any(first == j)}
 
 
 def run_cell(commands: str, filter_name: str, episodes: int, env_kwargs: dict[str, Any] | None = None,

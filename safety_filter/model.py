@@ -39,8 +39,8 @@ from .paper_laws import viable_command
 from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
 from viable_marine_env.uncertainty import MeasurementError, ModelUncertainty
-from viable_marine_env.viability import (CONSTRAINT_NAMES, constraint_derivatives, make_bounded_derivative_kernel,
-                                         make_derivative_kernel)
+from viable_marine_env.viability import (CONSTRAINT_NAMES, NUM_PAPER_CONSTRAINTS, constraint_derivatives,
+                                         make_bounded_derivative_kernel, make_derivative_kernel)
 
 __all__ = ["Rows", "ConstraintModel", "MarineConstraintModel"]
 
@@ -178,7 +178,7 @@ class MarineConstraintModel:
         if constraint_form not in ("paper", "bounded"):
             raise ValueError(f"constraint_form={constraint_form!r} is not known: use 'paper' or 'bounded'")
         self.constraint_form = constraint_form
-        self.row_names = CONSTRAINT_NAMES if self.include_domain else CONSTRAINT_NAMES[:4]
+        self.row_names = CONSTRAINT_NAMES if self.include_domain else CONSTRAINT_NAMES[:NUM_PAPER_CONSTRAINTS]
         self.command_low = np.array([-u_max, -r_max])
         self.command_high = np.array([u_max, r_max])
         self._key = self._make_key()  # the kernels' parameters: fixed at construction (build a new model)

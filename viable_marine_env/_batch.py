@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from .task import OBSERVATION_HIGH
+from .viability import NUM_CONSTRAINTS
 
 
 @lru_cache(maxsize=32)
@@ -53,7 +54,7 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
             for k in range(n_obs):
                 value = entries[k]
                 obs[i, k] = min(max(value, -high[k]), high[k])
-            for k in range(5):
+            for k in range(NUM_CONSTRAINTS):
                 cons[i, k] = c[k]
             out[i, 0] = f_p
             out[i, 1] = f_st
@@ -66,4 +67,4 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
 
 
 def empty_outputs(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return np.empty((n, len(OBSERVATION_HIGH)), np.float32), np.empty((n, 5)), np.empty((n, 6))
+    return np.empty((n, len(OBSERVATION_HIGH)), np.float32), np.empty((n, NUM_CONSTRAINTS)), np.empty((n, 6))

@@ -52,10 +52,14 @@ __all__ = [
     "make_bounded_derivative_kernel",
     "bounded_constraint_derivatives",
     "NUM_CONSTRAINTS",
+    "NUM_PAPER_CONSTRAINTS",
     "CONSTRAINT_NAMES",
 ]
 
+#: the rows of K: the paper's four (20a)-(20d) and our domain row c5 (always the last)
 NUM_CONSTRAINTS = 5
+#: the paper's constraints c1..c4, the first rows
+NUM_PAPER_CONSTRAINTS = 4
 CONSTRAINT_NAMES = ("c1_left_edge", "c2_right_edge", "c3_min_range", "c4_max_range", "c5_domain")
 
 
@@ -103,7 +107,7 @@ def _pose(eta):
 
 def constraints(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     """The paper's four constraints (20a)-(20d): shape (4,) or (N, 4); ``c_j <= 0`` is viable."""
-    return viability_constraints(eta, sensor)[..., :4]
+    return viability_constraints(eta, sensor)[..., :NUM_PAPER_CONSTRAINTS]
 
 
 def make_derivative_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
@@ -184,8 +188,8 @@ def bounded_constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
     x, y, psi = _pose(eta)
     values, rows = make_bounded_derivative_kernel(sensor, kernel_ops.ARRAY)(x, y, psi)
     shape = np.shape(x)
-    grad = np.empty(shape + (5, 3))
-    hess = np.zeros(shape + (5, 3, 3))
+    grad = np.empty(shape + (NUM_CONSTRAINTS, 3))
+    hess = np.zeros(shape + (NUM_CONSTRAINTS, 3, 3))
     for j, row in enumerate(rows):
         for k in range(3):
             grad[..., j, k] = row[k]
@@ -205,7 +209,7 @@ def constraint_derivatives(eta, sensor: SensorParams = SensorParams()):
     """
     x, y, psi = _pose(eta)
     values, rows = _array_derivative_kernel(sensor)(x, y, psi)
-    entries = np.empty(np.shape(x) + (5, 5))
+    entries = np.empty(np.shape(x) + (NUM_CONSTRAINTS, 5))  # 5 entries per row, see make_derivative_kernel
     for j, row in enumerate(rows):
         for k, entry in enumerate(row):
             entries[..., j, k] = entry
@@ -223,12 +227,12 @@ def constraint_jacobian(eta, sensor: SensorParams = SensorParams()) -> np.ndarra
     Rows: ``[-tan(psi-a), 1, -x sec^2(psi-a)]``, ``[tan(psi+a), -1, x sec^2(psi+a)]``,
     ``[sec psi, 0, x tan psi sec psi]`` and its negative (the exact form of (22b)-(22c)).
     """
-    return constraint_derivatives(eta, sensor)[1][..., :4, :]
+    return constraint_derivatives(eta, sensor)[1][..., :NUM_PAPER_CONSTRAINTS, :]
 
 
 def constraint_hessian(eta, sensor: SensorParams = SensorParams()) -> np.ndarray:
     """Exact Hessians of (20a)-(20d) w.r.t. ``(x, y, psi)``: shape (4, 3, 3) or (N, 4, 3, 3)."""
-    return viability_hessian(eta, sensor)[..., :4, :, :]
+    return viability_hessian(eta, sensor)[..., :NUM_PAPER_CONSTRAINTS, :, :]
 
 
 def domain_constraint(eta, sensor: SensorParams = SensorParams()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
