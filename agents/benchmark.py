@@ -1,7 +1,7 @@
 """The benchmark of filtered vs unfiltered policies (docs/training.md): train, evaluate, tabulate, plot.
 
     python -m agents.benchmark --quick --out results/quick          # a few minutes: the README's main job
-    python -m agents.benchmark --out results/full --workers 2        # the full grid (see the README for its time)
+    python -m agents.benchmark --out results/full --workers 2        # the full grid (its time: docs/benchmark.md)
     python -m agents.benchmark --out results/full --ray              # the same grid on a Ray cluster
 
 The grid is policies x filter modes x scenarios x seeds. Policies: the paper's convergent law,

@@ -9,7 +9,7 @@ the target from further round would leave the domain). The distance to G that th
 potential uses is the distance to that arc, plus ``heading_weight`` times the heading error. (From
 beyond the arc's ends, moving forward can only turn the bearing further out, since the heading stays
 inside ``|psi| < psi_max``; the way back is to reverse round the target. Learned policies rarely
-find it: see the README's benchmark notes.)
+find it: see docs/training.md, what fails.)
 """
 
 from __future__ import annotations
