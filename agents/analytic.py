@@ -11,7 +11,7 @@ ground, which carries the current into ``phi_dot``), and work in either action t
 the exact time derivative of their virtual controls as feedforward. The laws are those of
 :mod:`safety_filter.paper_laws`, shared with :class:`safety_filter.SwitchingFilter`.
 
-Choices the paper leaves open (SPEC §3, §8): when two sigma_j < 1 at once, the viable law of
+Choices the paper leaves open (docs/model.md): when two sigma_j < 1 at once, the viable law of
 ``argmin_j sigma_j`` (ties to the lowest j); ``sigma_j = 0`` when ``c_j > 0``; the final switch is
 permanent once inside the ball ``| ||r|| - d | <= final_ball`` (+ r_b under a current); gains of
 :class:`~viable_marine_env.params.TaskParams` (k1 = 0.15 m/s, mu = 2 1/m, k2 = 0.4, k_u = 2,
@@ -29,6 +29,7 @@ from safety_filter.paper_laws import Law, convergent_law, field_angle, sway_acce
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams, ultimate_bound
 from viable_marine_env.task import decode_observation
 from viable_marine_env.thrusters import allocate_thrust
+from viable_marine_env.viability import NUM_PAPER_CONSTRAINTS
 
 __all__ = ["AnalyticController", "ConvergentController", "SwitchingController"]
 
@@ -166,7 +167,7 @@ class ConvergentController(AnalyticController):
         x_d, y_d, _ = self.task.eta_d
         self.last.update(u=u_c, r=r_c, phi=field_angle(eta[..., 0] - x_d, eta[..., 1] - y_d, self.task).phi)
         n = u_c.shape
-        return Law(u_c, r_c, u_dot, r_dot, np.ones(n + (4,)), np.zeros(n, dtype=int), np.ones(n))
+        return Law(u_c, r_c, u_dot, r_dot, np.ones(n + (NUM_PAPER_CONSTRAINTS,)), np.zeros(n, dtype=int), np.ones(n))
 
 
 class SwitchingController(AnalyticController):

@@ -1,7 +1,7 @@
-"""The benchmark of filtered vs unfiltered policies (SPEC §7): train, evaluate, tabulate, plot.
+"""The benchmark of filtered vs unfiltered policies (docs/training.md): train, evaluate, tabulate, plot.
 
     python -m agents.benchmark --quick --out results/quick          # a few minutes: the README's main job
-    python -m agents.benchmark --out results/full --workers 2        # the full grid (see the README for its time)
+    python -m agents.benchmark --out results/full --workers 2        # the full grid (its time: docs/benchmark.md)
     python -m agents.benchmark --out results/full --ray              # the same grid on a Ray cluster
 
 The grid is policies x filter modes x scenarios x seeds. Policies: the paper's convergent law,
@@ -31,7 +31,7 @@ import sys
 import time
 import zipfile
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -97,7 +97,6 @@ class EvalJob:
     seed: int
     episodes: int
     learned: bool = False
-    hyper: dict = field(default_factory=dict, hash=False, compare=False)
 
 
 def _run_train(job: TrainJob) -> str:

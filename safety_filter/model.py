@@ -1,7 +1,7 @@
 """Constraint models: what a safety filter needs to know about a system, and the marine vehicle's.
 
 A :class:`ConstraintModel` turns a batch of states into the linear rows ``A w <= b`` that a command
-``w`` must satisfy (the regulation map R_K generalised to all of K, SPEC §4), plus the constraint
+``w`` must satisfy (the regulation map R_K generalised to all of K, docs/filter.md), plus the constraint
 values for diagnostics. The filter (:mod:`safety_filter.filters`) knows nothing else about the
 system: any control-affine model with barrier-type constraints plugs in.
 
@@ -39,8 +39,8 @@ from .paper_laws import viable_command
 from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
 from viable_marine_env.uncertainty import MeasurementError, ModelUncertainty
-from viable_marine_env.viability import (CONSTRAINT_NAMES, constraint_derivatives, make_bounded_derivative_kernel,
-                                         make_derivative_kernel)
+from viable_marine_env.viability import (CONSTRAINT_NAMES, NUM_PAPER_CONSTRAINTS, constraint_derivatives,
+                                         make_bounded_derivative_kernel, make_derivative_kernel)
 
 __all__ = ["Rows", "ConstraintModel", "MarineConstraintModel"]
 
@@ -77,7 +77,7 @@ class ConstraintModel(Protocol):
 
 
 class MarineConstraintModel:
-    """The marine vehicle of eq. (27) in the viability set K (20) with its domain (SPEC §3-§4).
+    """The marine vehicle of eq. (27) in the viability set K (20) with its domain (docs/model.md, docs/filter.md).
 
     :param vehicle: the vehicle (its sway dynamics (27e) enter the rows)
     :param sensor: the sensor that defines K
@@ -178,13 +178,13 @@ class MarineConstraintModel:
         if constraint_form not in ("paper", "bounded"):
             raise ValueError(f"constraint_form={constraint_form!r} is not known: use 'paper' or 'bounded'")
         self.constraint_form = constraint_form
-        self.row_names = CONSTRAINT_NAMES if self.include_domain else CONSTRAINT_NAMES[:4]
+        self.row_names = CONSTRAINT_NAMES if self.include_domain else CONSTRAINT_NAMES[:NUM_PAPER_CONSTRAINTS]
         self.command_low = np.array([-u_max, -r_max])
         self.command_high = np.array([u_max, r_max])
         self._key = self._make_key()  # the kernels' parameters: fixed at construction (build a new model)
 
     def rows(self, states: np.ndarray, accelerate: bool | None = None) -> Rows:
-        """The rows of eq. (21)-(22)/(31) generalised to all of K (SPEC §4), for states ``(N, 6)``.
+        """The rows of eq. (21)-(22)/(31) generalised to all of K (docs/filter.md), for states ``(N, 6)``.
 
         Every ``c_j`` is affine in x and y: its Hessian has only the entries ``h_xpsi`` and
         ``h_psipsi``, so with ``q = (x', y', psi')`` through the water, ``H q = (h_xpsi q_psi, 0,
