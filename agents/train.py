@@ -41,21 +41,10 @@ import yaml
 ALGOS = ("ppo", "sac", "td3", "ppo_lag")
 ON_POLICY = ("ppo", "ppo_lag")
 FILTERS = ("none", "qp", "switching")
-#: the benchmark's scenarios: name -> env arguments. Adding one is one entry (see _register_scenarios).
-SCENARIO_KWARGS: dict[str, dict[str, Any]] = {"nominal": {}, "current": {"current": "random"}}
-
-
-def _register_scenarios() -> None:
-    """Scenarios that need an env feature which may not be there yet: registered when the env takes it."""
-    import inspect
-
-    from viable_marine_env.env import EnvConfig
-
-    if "uncertainty" in inspect.signature(EnvConfig.__init__).parameters:  # the robustness work's argument
-        SCENARIO_KWARGS.setdefault("realistic", {"uncertainty": "realistic"})
-
-
-_register_scenarios()
+#: the benchmark's scenarios: name -> env arguments (adding one is one entry). "realistic": a plant drawn per
+#: episode within 20%, the estimate off by up to 2 cm / 2 deg / 0.02, the drifting current at 0.05 m/s
+SCENARIO_KWARGS: dict[str, dict[str, Any]] = {"nominal": {}, "current": {"current": "random"},
+                                              "realistic": {"uncertainty": "realistic"}}
 SCENARIOS = tuple(SCENARIO_KWARGS)
 VEC_ENVS = ("native", "subproc", "dummy")
 CONFIG_DIR = Path(__file__).parent / "configs"
