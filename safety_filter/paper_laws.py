@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
 from viable_marine_env.viability import viability_constraints, viability_jacobian, wrap_angle
 
@@ -254,8 +255,8 @@ def switching_law(eta, p_dot, nominal, task: TaskParams = TaskParams(), sensor: 
 
 
 def sway_acceleration(u, v, r, vehicle: VehicleParams = VehicleParams()):
-    """``v_r'`` of the uncontrolled sway dynamics (13e)/(27e)."""
-    return (-vehicle.m11 * u * r + vehicle.Y_v * v + vehicle.Y_vv * np.abs(v) * v) / vehicle.m22
+    """``v_r'`` of the uncontrolled sway dynamics (13e)/(27e) (:func:`viable_marine_env.dynamics.make_derivative`)."""
+    return make_derivative(vehicle, still_water=True)(0.0, 0.0, 0.0, u, v, r, 0.0, 0.0, 0.0, 0.0)[4]
 
 
 def velocity_loop(u, r, u_ref, r_ref, u_ref_dot, r_ref_dot, task: TaskParams = TaskParams()):

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 import viable_marine_env  # noqa: F401
-from agents.analytic import ConvergentController
-from agents.policies import AdversarialPolicy, RandomPolicy
+from agents.campaign import run_cell
 from agents.rollout import run_episodes
 from safety_filter import (
     MarineConstraintModel,
@@ -21,7 +20,6 @@ from safety_filter import (
 )
 from viable_marine_env import VehicleParams, ViableMarineVectorEnv
 from viable_marine_env.autopilot import velocity_autopilot
-from viable_marine_env.currents import GaussMarkovCurrent
 from viable_marine_env.dynamics import state_derivative
 from viable_marine_env.viability import sample_viable_states
 
@@ -253,38 +251,23 @@ def test_vector_wrapper_matches_single_wrappers():
                                        atol=1e-9)
 
 
-DRIFT = GaussMarkovCurrent(delta_max=0.05, speed_range=(0.05, 0.05), speed_sigma=0.0,
-                           direction_range=(0.0, 2 * math.pi), direction_sigma=0.3)
-
-
-def _campaign(policy_name, current, flt_name, n=300, seed=7):
-    states = sample_viable_states(n, seed, margin=0.05)
-    base = ViableMarineVectorEnv(n, current=current, horizon=30.0)
-    env = base
-    if flt_name == "qp":
-        env = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base))
-    elif flt_name == "switching":
-        env = VectorSafetyFilterWrapper(base, SwitchingFilter.from_env(base))
-    policy = {"random": RandomPolicy(seed), "adversarial": AdversarialPolicy(),
-              "convergent": ConvergentController.from_env(base)}[policy_name]
-    return run_episodes(env, policy, states)
+DRIFT = "drifting"  # an unknown current at 0.05 m/s, any direction, drifting (viable_marine_env.currents)
 
 
 @pytest.mark.parametrize("current", [None, DRIFT], ids=["nominal", "drifting_current"])
-@pytest.mark.parametrize("policy", ["random", "adversarial", "convergent"])
-def test_qp_filter_keeps_every_episode_in_k(policy, current):
-    res = _campaign(policy, current, "qp")
-    assert res.violated.sum() == 0, f"worst c_j = {res.worst_constraint.max()}"
-    assert res.worst_constraint.max() < 0
-    assert res.interventions.sum() > 0
+@pytest.mark.parametrize("commands", ["random", "adversarial", "convergent"])
+def test_qp_filter_keeps_every_episode_in_k(commands, current):
+    """The campaign's own function (agents.campaign.run_cell, scripts/monte_carlo_filter.py) on 300 episodes."""
+    row = run_cell(commands, "qp", 300, {"current": current})
+    assert row["violating_episodes"] == 0, f"worst c_j = {row['worst_constraint']}"
+    assert row["worst_constraint"] < 0
+    assert row["intervention_rate"] > 0
 
 
 def test_reference_rows_no_filter_and_the_papers_switching_filter_leave_k():
     """The reference rows of the campaign: without a filter, and with the paper's switching law."""
-    none = _campaign("adversarial", None, "none")
-    switching = _campaign("adversarial", None, "switching")
-    assert none.violated.mean() > 0.9
-    assert switching.violated.mean() > 0.3
+    assert run_cell("adversarial", "none", 300)["violation_rate"] > 0.9
+    assert run_cell("adversarial", "switching", 300)["violation_rate"] > 0.3
 
 
 def test_switching_filter_viable_range_laws_use_17a_not_the_command():

@@ -30,7 +30,7 @@ def make_plant_derivative(ops=kernel_ops.ARRAY, still_water: bool = False) -> De
 
     ``(cx, cy) = V_c (cos beta_c, sin beta_c)`` is the current's velocity in G. The Coriolis terms
     ``+m22 v r``, ``-m11 u r`` and ``(m11 - m22) u v`` exchange kinetic energy and create none.
-    ``still_water=True`` builds eq. (13) (the current is ignored: two array additions fewer).
+    ``still_water=True`` builds eq. (13) (the current is ignored).
     """
     sincos = ops.sincos
 
@@ -45,19 +45,13 @@ def make_plant_derivative(ops=kernel_ops.ARRAY, still_water: bool = False) -> De
             ((m11 - m22) * u * v + N_r * r + N_rr * abs(r) * r + tau_r) / m33,  # (27f)
         )
 
-    def derivative_still_water(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
-                               N_r, N_rr):
-        s, c = sincos(psi)
-        return (
-            u * c - v * s,  # (13a)
-            u * s + v * c,  # (13b)
-            r,  # (13c)
-            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) / m11,  # (13d)
-            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) / m22,  # (13e)
-            ((m11 - m22) * u * v + N_r * r + N_rr * abs(r) * r + tau_r) / m33,  # (13f)
-        )
+    derivative = ops.jit(derivative)
 
-    return ops.jit(derivative_still_water if still_water else derivative)
+    def derivative_still_water(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
+                               N_r, N_rr):  # eq. (13): (27) without the current (numba folds the zeros away)
+        return derivative(x, y, psi, u, v, r, tau_u, tau_r, 0.0, 0.0, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+
+    return ops.jit(derivative_still_water) if still_water else derivative
 
 
 def make_derivative(params: VehicleParams, ops=kernel_ops.ARRAY, still_water: bool = False) -> Derivative:
