@@ -47,7 +47,7 @@ COLUMNS = [
     ("policy", "Policy"),
     ("scenario", "Scenario"),
     ("seeds", "Seeds"),
-    ("success_rate", "Success rate (reach-avoid: in G at the end, never left K)"),
+    ("success_rate", "Success rate (reach-avoid: G reached, K never left)"),
     ("violation_rate", "Violation rate (episodes leaving K)"),
     ("episode_cost", "Episode cost"),
     ("mean_worst_constraint", "Mean worst c_j"),
@@ -248,7 +248,7 @@ def write_tables(table: list[dict], out: Path, meta: dict) -> None:
         f"(sample_viable_states({meta['episodes']}, {EVAL_SEED}, margin=0.05)); horizon 30 s; 'current' is a "
         "drifting Gauss-Markov current of speed <= 0.05 m/s (directions away from the wall). Learned rows: "
         "mean ± std over training seeds. Success (reach-avoid): in G (on the goal circle within 5 cm, +r_b under a "
-        "current, facing the target within 0.1 rad) at the end of the episode and no step out of K; time to goal: "
+        "current, facing the target within 0.1 rad) reached within the horizon and no step out of K; time to goal: "
         "first entry, successful episodes only; worst c_j is capped at 1 in the mean (a run leaving through the "
         "domain sends tan to inf). Episode cost: steps that left K (episodes end there, so it equals the "
         "violation rate). Training columns (learned rows, from each run's training_safety.json; a 'deployed "
@@ -376,7 +376,8 @@ def _trajectories(evals: list[EvalJob], out: Path) -> None:
 
     picks = {}
     for job in evals:
-        if job.scenario == "nominal" and job.seed == 0 and job.label not in picks:
+        rollout = job.policy != "reachability:capture_basin"  # the upper bound is a number, not a policy
+        if job.scenario == "nominal" and job.seed == 0 and job.label not in picks and rollout:
             picks[job.label] = job
     wanted = [label for label in picks if "deployed" not in label][:6]
     starts = sample_viable_states(3, EVAL_SEED + 1, margin=0.1)

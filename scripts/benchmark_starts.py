@@ -5,7 +5,7 @@ minimum time to G (the capture basin's, :mod:`viable_marine_env.reachability`).
 
 Re-runs seed 0 of the learned policies behind the QP filter, and the paper's switching law, on the
 benchmark's evaluation starts (``agents.benchmark.EVAL_SEED``) in still water, and tabulates success
-(in G at the end) by the polar angle of the start seen from the target, ``|atan2(y, -x)|``, and by the
+(reach-avoid: G reached, K never left) by the polar angle of the start seen from the target, ``|atan2(y, -x)|``, and by the
 start's minimum time T to reach G without leaving K (kinematic model, fine grid, cached on disk), the
 yardstick of how hard a start is.
 """
@@ -83,7 +83,7 @@ def main(argv=None) -> None:
             "time_bins": TIME_BINS, "minimum_time": t_min.tolist(),
             "capture_basin": {k: v.tolist() for k, v in yardstick.items()}}
     print(write_report(args.out, "benchmark_starts", header, lines,
-                       f"Success: in G at the end of the episode; starts: sample_viable_states({args.episodes}, "
+                       f"Success: reach-avoid (G reached within 30 s, K never left); starts: sample_viable_states({args.episodes}, "
                        f"{EVAL_SEED}, margin=0.05), the benchmark's; min. time: the capture basin's minimum time to "
                        f"reach G without leaving K (kinematic model, viable_marine_env.reachability, {args.resolution} "
                        "grid).", data, argv))

@@ -216,7 +216,7 @@ def main(argv=None) -> None:
     data["wall_seconds"] = time.perf_counter() - wall
     print(write_report(args.out, "reachability", header, lines,
                        f"Starts: sample_viable_states({args.episodes}, {EVAL_SEED}, margin=0.05), the benchmark's; "
-                       "T: minimum time to reach G without leaving K (kinematic model); success: in G at the end.",
+                       "T: minimum time to reach G without leaving K (kinematic model); success: reach-avoid (G reached, K never left).",
                        data, argv))
 
 
