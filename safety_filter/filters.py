@@ -51,6 +51,9 @@ __all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES", "FilterStatus"]
 STATUS_NAMES = np.array([status.label for status in FilterStatus])
 _BACKUP = FilterStatus.BACKUP
 _MARINE_STATE = "[x, y, psi, u_r, v_r, r]"
+_F64 = np.dtype(np.float64)
+_STATUS_SCALARS = tuple(STATUS_NAMES)  # numpy str scalars, as indexing the labels gives on the batch path
+_NO_REASON = np.full(1, "", dtype="<U15")[0]
 
 
 def _batch(state, command, state_dim: int | None = 6):
@@ -120,6 +123,8 @@ class QPSafetyFilter:
             check_solver_options(solver, **solver_options)  # a refused option raises here, not in every call
         self.solver_options = solver_options
         self._state_dim = getattr(model, "state_dim", 6 if isinstance(model, MarineConstraintModel) else None)
+        # the single-state fast path: the exact solver on compiled rows of the marine state (see _filter_one)
+        self._single_ok = solver == "exact" and self._state_dim == 6 and hasattr(model, "compiled_rows")
 
     @classmethod
     def from_env(cls, env, solver: str = "exact", *, gamma: float = 1.0, weights=None, current="auto",
@@ -188,6 +193,11 @@ class QPSafetyFilter:
 
         :return: the viable command (same shape as ``command``) and the diagnostics
         """
+        if (self._single_ok and type(state) is np.ndarray and type(command) is np.ndarray  # noqa: E721
+                and state.shape == (6,) and command.shape == (2,) and state.dtype == _F64 and command.dtype == _F64):
+            fast = self._filter_one(state, command)  # None: a case the general path decides (and raises on)
+            if fast is not None:
+                return fast
         states, w_nom, single = _batch(state, command, self._state_dim)
         invalid = ~np.isfinite(w_nom).all(axis=1)
         w_ref = np.where(invalid[:, None], 0.0, w_nom) if invalid.any() else w_nom  # invalid: "stop"
@@ -225,6 +235,33 @@ class QPSafetyFilter:
         info["backup_reason"] = np.where(invalid, "invalid_command", np.where(
             ~failed, "", np.where(violation > FEAS_TOL, "infeasible", "solver")))
         return _unbatch(w, info, single)
+
+    def _filter_one(self, state: np.ndarray, command: np.ndarray):
+        """One float64 state ``(6,)`` and command ``(2,)``: the fused loop of :func:`_make_single` (the same
+        kernels on the same numbers as the batch path, so the same bits), with the diagnostics built from a
+        fresh copy of its output buffer (never a view a later call overwrites). None where the general path
+        must decide: no compiled kernel, a non-finite state or command, or an infeasible problem."""
+        if "_single" not in self.__dict__:  # looked up once: the model's parameters are fixed
+            fused = self._fused_kernel()
+            J = len(self.model.row_names)
+            self._single = None if fused is None else _make_single(self.model.compiled_rows(), _compiled_kernel())
+            self._single_par = np.stack([self.weights, self.model.command_low, self.model.command_high]).astype(float)
+            self._single_f, self._single_b = np.empty(6 + 3 * J + 1), np.empty(J, dtype=np.bool_)
+        if self._single is None:
+            self._single_ok = False
+            return None
+        status = self._single(state, command, self._single_par, self._single_f, self._single_b)
+        if status < 0 or status == INFEASIBLE:
+            return None
+        f, active = self._single_f.copy(), self._single_b.copy()
+        J = len(active)
+        correction = f[6 + 3 * J]
+        info = {"u_nom": f[4:6], "u_applied": f[2:4], "intervened": correction > 1e-12,
+                "status": _STATUS_SCALARS[status], "backup": np.False_, "invalid_command": np.False_,
+                "active_rows": active, "constraints": f[6:6 + J], "barrier": f[6 + J:6 + 2 * J],
+                "margins": f[6 + 2 * J:6 + 3 * J], "correction": correction, "violation": np.float64(0.0),
+                "backup_reason": _NO_REASON}
+        return f[0:2], info
 
     def _fused_kernel(self):
         """The compiled rows + exact solve + diagnostics loop, when the model has compiled rows and numba is
@@ -318,6 +355,50 @@ def _make_fused(rows_kernel, solve_kernel):
                 active[i, j] = margins[i, j] <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
 
     return numba.njit(fused)
+
+
+@lru_cache(maxsize=32)
+def _make_single(rows_kernel, solve_kernel):
+    """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,), with its scratch arrays made inside
+    (five arguments instead of seventeen: the call's overhead is most of a single filter call). Same kernels,
+    same argument types (so the same compiled code and bits) as the batch path.
+
+    ``par`` (3, 2): weights, command_low, command_high. Writes ``f``: ``w, w, c, values, barrier, margins,
+    correction`` and ``act``: the active rows; returns the solve's status, or -1 for a non-finite state or
+    command (the caller's general path raises or runs the backup).
+    """
+    import numba
+
+    tol = FEAS_TOL
+
+    def single(s, c, par, f, act):
+        for k in range(6):
+            if not np.isfinite(s[k]):
+                return -1
+        if not (np.isfinite(c[0]) and np.isfinite(c[1])):
+            return -1
+        J = act.shape[0]
+        S, w_cmd = np.empty((1, 6)), np.empty((1, 2))
+        for k in range(6):
+            S[0, k] = s[k]
+        w_cmd[0, 0], w_cmd[0, 1] = c[0], c[1]
+        A, b, values, barrier = np.empty((1, J, 2)), np.empty((1, J)), np.empty((1, J)), np.empty((1, J))
+        w, status = np.empty((1, 2)), np.empty(1, dtype=np.int8)
+        active_all, mult = np.empty((1, J + 4), dtype=np.bool_), np.empty((1, J + 4))
+        rows_kernel(S, A, b, values, barrier)
+        solve_kernel(A, b, w_cmd, par[0], par[1], par[2], tol, w, status, active_all, mult)
+        weights = par[0]
+        d_u, d_r = w[0, 0] - w_cmd[0, 0], w[0, 1] - w_cmd[0, 1]
+        f[0], f[1], f[2], f[3], f[4], f[5] = w[0, 0], w[0, 1], w[0, 0], w[0, 1], c[0], c[1]
+        f[6 + 3 * J] = np.sqrt(weights[0] * d_u * d_u + weights[1] * d_r * d_r)
+        for j in range(J):
+            a_u, a_r = A[0, j, 0], A[0, j, 1]
+            margin = b[0, j] - (a_u * w[0, 0] + a_r * w[0, 1])
+            f[6 + j], f[6 + J + j], f[6 + 2 * J + j] = values[0, j], barrier[0, j], margin
+            act[j] = margin <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
+        return status[0]
+
+    return numba.njit(single)
 
 
 def _fused_call(fused, states, w_cmd, weights, low, high, J: int) -> _FusedResult:

@@ -122,6 +122,45 @@ def test_fused_compiled_filter_equals_the_step_by_step_filter(current, monkeypat
             np.testing.assert_array_equal(info_fast[key], info_ref[key], err_msg=key)
 
 
+@pytest.mark.parametrize("env_kwargs", [{}, {"current": "random"}, {"uncertainty": "realistic"}])
+def test_single_state_fast_path_equals_the_step_by_step_filter(env_kwargs, monkeypatch):
+    """One state (6,) and command (2,) (the compiled single-state call): the same bits, types and keys as row 0
+    of the step-by-step path, the general path's answers where it falls back (NaN command, infeasible rows),
+    and results that a later call does not overwrite."""
+    try:
+        flt = QPSafetyFilter.from_env(gym.make("ViableMarine-v0", **env_kwargs))
+    except TypeError:
+        pytest.skip(f"the env does not take {env_kwargs}")
+    if flt._fused_kernel() is None:
+        pytest.skip("numba is not installed (or VIABLE_MARINE_JIT=0): there is no fused path")
+    states, commands = _states(400, seed=5)
+    commands *= 1.3  # some out of range, some infeasible rows
+    commands[3] = [np.nan, 0.1]
+    kept = []
+    for s, c in zip(states, commands):
+        w_fast, info_fast = flt.filter(s, c)
+        with monkeypatch.context() as m:
+            m.setattr(flt, "_fused_kernel", lambda: None)
+            m.setattr(flt, "_single_ok", False)
+            w_ref, info_ref = flt.filter(s[None], c[None])
+        np.testing.assert_array_equal(w_fast, w_ref[0])
+        assert info_fast.keys() == info_ref.keys() == INFO_KEYS
+        for key in INFO_KEYS:
+            np.testing.assert_array_equal(info_fast[key], info_ref[key][0], err_msg=key)
+            assert type(info_fast[key]) is type(info_ref[key][0]), key
+        kept.append((w_fast, w_fast.copy(), info_fast, {k: np.copy(v) for k, v in info_fast.items()}))
+    assert {info["status"] for _, _, info, _ in kept} == {"inactive", "active", "backup"}
+    for w, w_copy, info, info_copy in kept:  # later calls reused no buffer these point into
+        np.testing.assert_array_equal(w, w_copy)
+        for key in INFO_KEYS:
+            np.testing.assert_array_equal(info[key], info_copy[key], err_msg=key)
+    w, info = kept[0][0], kept[0][2]
+    w[0] = 99.0
+    assert info["u_applied"][0] != 99.0  # the returned command and the diagnostics' copy are distinct arrays
+    with pytest.raises(ValueError, match="finite"):
+        flt.filter(np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0]), np.zeros(2))
+
+
 def test_filter_api_single_and_batch_and_fixed_diagnostics():
     env = gym.make("ViableMarine-v0")
     flt = QPSafetyFilter.from_env(env)
