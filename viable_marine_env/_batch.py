@@ -25,8 +25,8 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
     (4, N, in place), the plants ``P`` (13, N) and the velocity estimate's errors ``NV`` (3, N); it is
     observed through the estimate ``S + EO`` (``EO`` (6, N): the errors of the next period; zeros without
     error) under ``(cx_obs, cy_obs)`` (the next period's current). ``obs`` (N, 18) float32, ``cons`` (N, 5)
-    (of the true state) and ``out`` (N, 6): ``f_p, f_st, saturated, worst_c, goal_distance, in_goal``
-    (true state) are filled. Cached on the kernels (which :meth:`EnvConfig.kernels` caches on the
+    (of the true state) and ``out`` (7, N): ``f_p, f_st, saturated, worst_c, goal_distance, in_goal``
+    (true state) and ``diverged`` (the new state is not finite: ``S`` keeps the last finite one) are filled. Cached on the kernels (which :meth:`EnvConfig.kernels` caches on the
     parameters): envs of one configuration share one compilation.
     """
     high = OBSERVATION_HIGH.copy()
@@ -40,8 +40,12 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
                 AP[0, i], AP[1, i], AP[2, i], AP[3, i], NV[0, i], NV[1, i], NV[2, i],
                 P[0, i], P[1, i], P[2, i], P[3, i], P[4, i], P[5, i], P[6, i], P[7, i], P[8, i], P[9, i], P[10, i],
                 P[11, i], P[12, i])
+            finite = True
             for k in range(6):
-                S[k, i] = s[k]
+                finite = finite and np.isfinite(s[k])
+            if finite:  # a diverged sub-env keeps its last finite state (the vector env ends its episode)
+                for k in range(6):
+                    S[k, i] = s[k]
             for k in range(4):
                 AP[k, i] = ap[k]
             entries, c, max_c, goal_distance, in_goal = evaluate(s[0], s[1], s[2], s[3], s[4], s[5], cx_obs[i],
@@ -55,15 +59,17 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
                 obs[i, k] = min(max(value, -high[k]), high[k])
             for k in range(5):
                 cons[i, k] = c[k]
-            out[i, 0] = f_p
-            out[i, 1] = f_st
-            out[i, 2] = 1.0 if saturated else 0.0
-            out[i, 3] = worst_c
-            out[i, 4] = goal_distance
-            out[i, 5] = 1.0 if in_goal else 0.0
+            out[0, i] = f_p
+            out[1, i] = f_st
+            out[2, i] = 1.0 if saturated else 0.0
+            out[3, i] = worst_c
+            out[4, i] = goal_distance
+            out[5, i] = 1.0 if in_goal else 0.0
+            out[6, i] = 0.0 if finite else 1.0
 
     return jit(batch)
 
 
 def empty_outputs(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return np.empty((n, len(OBSERVATION_HIGH)), np.float32), np.empty((n, 5)), np.empty((n, 6))
+    """Fresh ``obs, cons, out`` of one step (returned to the caller as they are: no copy, nothing reused)."""
+    return np.empty((n, len(OBSERVATION_HIGH)), np.float32), np.empty((n, 5)), np.empty((7, n))

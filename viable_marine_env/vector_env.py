@@ -85,7 +85,7 @@ class ViableMarineVectorEnv(VectorEnv):
         self._batch = None
         if compiled is not None:
             self._batch = make_batch_step(*cfg.kernels(compiled), compiled.jit)
-            self._batch_out = empty_outputs(n)
+        self._zeros_n = np.zeros(n)  # read only: the still water's current of every sub-env, for the compiled loop
         self.accelerated = self._batch is not None
         self._S = np.zeros((6, n))
         self._AP = np.zeros((4, n))  # the autopilot's state: u_ref, r_ref, integrals
@@ -124,6 +124,13 @@ class ViableMarineVectorEnv(VectorEnv):
             return self._zero_errors
         k = np.minimum(steps, self._errors.shape[1] - 1)
         return self._errors[np.arange(self.num_envs), k].T
+
+    def _estimate_of(self, idx: np.ndarray) -> np.ndarray:
+        """The state estimates ``(6, len(idx))`` of the sub-envs ``idx`` (only theirs are gathered)."""
+        if self._errors is None:
+            return self._S[:, idx]
+        k = np.minimum(self._steps[idx], self._errors.shape[1] - 1)
+        return self._S[:, idx] + self._errors[idx, k].T
 
     @property
     def autoreset_envs(self) -> np.ndarray:
@@ -170,8 +177,12 @@ class ViableMarineVectorEnv(VectorEnv):
             obs = self._evaluate(*(self._S + self._error_at(self._steps)), self._cx, self._cy)[0]
         return self._observation(obs), self._reset_info(np.stack(cons, axis=1), max_c, in_goal, mask)
 
-    def _reset_envs(self, indices: np.ndarray, states: np.ndarray | None = None) -> None:
-        """Draw new episodes for the given sub-envs, each from its own generator (as a single env does)."""
+    def _reset_envs(self, indices: np.ndarray, states: np.ndarray | None = None):
+        """Draw new episodes for the given sub-envs, each from its own generator (as a single env does).
+
+        :return: the evaluation ``(entries, cons, max_c, goal_distance, in_goal)`` of their new true states,
+            or None for no sub-env
+        """
         cfg = self.config
         varying = cfg.current.time_varying
         if varying and self._noise is None:
@@ -191,21 +202,23 @@ class ViableMarineVectorEnv(VectorEnv):
                 if self._errors is None:
                     self._errors = np.zeros((self.num_envs,) + errors.shape)
                 self._errors[i] = errors
-        if len(indices):
-            self._steps[indices] = 0
-            estimate = self._S[:, indices] + self._error_at(self._steps)[:, indices]
-            self._AP[:, indices] = 0.0
-            self._AP[0, indices], self._AP[1, indices] = estimate[3], estimate[5]
-            self._update_current_velocity()
-            idx = indices
-            self._steps[idx] = 0
-            self._episode_cost[idx] = 0.0
-            self._episode_violations[idx] = 0
-            self._episode_saturated[idx] = 0
-            _, _, max_c, goal_distance, in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
-            self._goal_distance[idx] = goal_distance
-            self._episode_max_c[idx] = max_c
-            self._time_to_goal[idx] = np.where(in_goal, 0.0, math.inf)
+        if not len(indices):
+            return None
+        idx = indices
+        self._steps[idx] = 0
+        estimate = self._estimate_of(idx)
+        self._AP[:, idx] = 0.0
+        self._AP[0, idx], self._AP[1, idx] = estimate[3], estimate[5]
+        self._update_current_velocity(idx)
+        self._episode_cost[idx] = 0.0
+        self._episode_violations[idx] = 0
+        self._episode_saturated[idx] = 0
+        evaluation = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+        _, _, max_c, goal_distance, in_goal = evaluation
+        self._goal_distance[idx] = goal_distance
+        self._episode_max_c[idx] = max_c
+        self._time_to_goal[idx] = np.where(in_goal, 0.0, math.inf)
+        return evaluation
 
     def _noise_rows(self, k: np.ndarray) -> np.ndarray:
         """Row ``k[i]`` of each sub-env's current noise."""
@@ -213,13 +226,12 @@ class ViableMarineVectorEnv(VectorEnv):
             return self._noise[np.arange(self.num_envs), k]
         return np.array([noise[j] for noise, j in zip(self._noise, k.tolist())])
 
-    def _evaluate_restarted(self, idx: np.ndarray):
-        """Observation entries (of the estimate), constraints, worst constraint and goal flag (of the true
-        state) of the sub-envs ``idx`` that have just been reset."""
-        entries, cons, max_c, _, in_goal = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
+    def _restart(self, idx: np.ndarray):
+        """Reset the sub-envs ``idx`` (:meth:`_reset_envs`); return their observation entries (of the
+        estimate), constraints, worst constraint and goal flag (of the true state)."""
+        entries, cons, max_c, _, in_goal = self._reset_envs(idx)
         if self._errors is not None:
-            estimate = self._S[:, idx] + self._error_at(self._steps)[:, idx]
-            entries = self._evaluate(*estimate, self._cx_at(idx), self._cy_at(idx))[0]
+            entries = self._evaluate(*self._estimate_of(idx), self._cx_at(idx), self._cy_at(idx))[0]
         return entries, cons, max_c, in_goal
 
     def _cx_at(self, idx):
@@ -228,12 +240,16 @@ class ViableMarineVectorEnv(VectorEnv):
     def _cy_at(self, idx):
         return self._cy if np.isscalar(self._cy) else self._cy[idx]
 
-    def _update_current_velocity(self) -> None:
+    def _update_current_velocity(self, idx: np.ndarray | None = None) -> None:
+        """The current's velocity from its speed and direction: of every sub-env, or of ``idx`` alone."""
         if self.config.current.delta_max == 0.0:
             self._cx = self._cy = 0.0
-        else:
+        elif idx is None or np.isscalar(self._cx):
             self._cx = self._speed * np.cos(self._direction)
             self._cy = self._speed * np.sin(self._direction)
+        else:
+            self._cx[idx] = self._speed[idx] * np.cos(self._direction[idx])
+            self._cy[idx] = self._speed[idx] * np.sin(self._direction[idx])
 
     # -- step ----------------------------------------------------------------------------------------------------
 
@@ -243,17 +259,20 @@ class ViableMarineVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (n, 2):
             raise ValueError(f"actions must have shape ({n}, 2), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        low, high = a.min(), a.max()  # two passes decide the common case (NaN propagates into both)
+        if not (math.isfinite(low) and math.isfinite(high)):
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             raise ValueError(f"actions of envs {bad.tolist()} are not allowed: every entry must be finite "
                              "(got NaN or inf)")
-        clipped = np.any(np.abs(a) > 1.0, axis=1)
-        if clipped.any():
+        if low < -1.0 or high > 1.0:
+            clipped = np.any(np.abs(a) > 1.0, axis=1)
             if cfg.action_out_of_range == "raise":
                 raise ValueError(f"actions of envs {np.flatnonzero(clipped).tolist()} are not allowed: every "
                                  "entry must be in [-1, 1]")
             a = np.clip(a, -1.0, 1.0)
-        a0, a1 = a[:, 0].copy(), a[:, 1].copy()
+        else:
+            clipped = np.zeros(n, dtype=bool)
+        a0, a1 = a.T.copy()  # contiguous columns for the compiled loop
         autoreset = self._prev_done if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
         if self.autoreset_mode == AutoresetMode.DISABLED and self._prev_done.any():
             raise RuntimeError(f"envs {np.flatnonzero(self._prev_done).tolist()} are done: reset them with "
@@ -266,13 +285,14 @@ class ViableMarineVectorEnv(VectorEnv):
             self._speed, self._direction = cfg.current.advance(self._speed, self._direction,
                                                                self._noise_rows(k), cfg.dt)
             self._update_current_velocity()
-        velocity_errors = self._error_at(self._steps)[3:]
-        obs_errors = self._error_at(self._steps + 1)
-        previous = self._S.copy()
-        obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal = self._simulate(a0, a1, *step_current,
-                                                                                          velocity_errors, obs_errors)
-        diverged = ~np.isfinite(self._S).all(axis=0)
-        if diverged.any():  # never carry on from a NaN state (the single env raises): a violation that ends it
+        if self._errors is None:  # no measurement error: nothing to gather
+            velocity_errors, obs_errors = self._zero_errors[3:], self._zero_errors
+        else:
+            velocity_errors = self._error_at(self._steps)[3:]
+            obs_errors = self._error_at(self._steps + 1)
+        obs, cons, worst_c, f_p, f_st, saturated, goal_distance, in_goal, diverged, previous = self._simulate(
+            a0, a1, *step_current, velocity_errors, obs_errors)
+        if diverged is not None:  # never carry on from a NaN state (the single env raises): a violation that ends it
             obs, cons, worst_c, goal_distance, in_goal = self._contain_divergence(
                 previous, diverged, obs, cons, worst_c, goal_distance, in_goal)
         self._steps += 1
@@ -285,47 +305,58 @@ class ViableMarineVectorEnv(VectorEnv):
         self._episode_cost += cost
         self._episode_violations += violation
         self._episode_saturated += saturated
-        self._episode_max_c = np.maximum(self._episode_max_c, worst_c)
-        self._time_to_goal = np.where(in_goal & np.isinf(self._time_to_goal), t, self._time_to_goal)
-        terminated = (violation & cfg.terminate_on_violation) | (in_goal & cfg.terminate_on_success) | diverged
-        truncated = (self._steps >= cfg.max_episode_steps) & ~terminated
+        np.maximum(self._episode_max_c, worst_c, out=self._episode_max_c)
+        reached = in_goal & (self._time_to_goal == math.inf)
+        if reached.any():
+            self._time_to_goal[reached] = t[reached]
+        terminated = violation.copy() if cfg.terminate_on_violation else np.zeros(n, dtype=bool)
+        if cfg.terminate_on_success:
+            terminated |= in_goal
+        if diverged is not None:
+            terminated |= diverged
+        truncated = self._steps >= cfg.max_episode_steps
+        if truncated.any():
+            truncated &= ~terminated
         done = terminated | truncated
+        estimate = self._S.T.copy() if self._errors is None else (self._S + obs_errors).T.copy()
         info = {"constraints": cons, "max_constraint": worst_c, "violation": violation, "cost": cost,
                 "success": in_goal, "saturated": saturated, "thrust": np.stack([f_p, f_st], 1),
                 "action_clipped": clipped, "current_speed": info_speed, "current_direction": info_direction,
-                "time": t.astype(np.float64), "state_estimate": (self._S + obs_errors).T.copy()}
+                "time": t, "state_estimate": estimate}
+        every = np.ones(n, dtype=bool)  # one mask for every key (infos are read-only; _merge_reset_info replaces it)
         for key in list(info):
-            info[f"_{key}"] = np.ones(n, dtype=bool)
-        reach_avoid = in_goal & (self._episode_violations == 0)  # reach G, never leave K (as the single env)
-        episode = {"episode_cost": self._episode_cost.copy(), "episode_violations": self._episode_violations.copy(),
-                   "episode_max_constraint": self._episode_max_c.copy(), "episode_success": reach_avoid,
-                   "is_success": reach_avoid.copy(), "time_to_goal": self._time_to_goal.copy(),
-                   "episode_saturated_steps": self._episode_saturated.copy()}
-        ended = done & ~autoreset  # autoreset envs were simulated from a finished state: discard them
+            info[f"_{key}"] = every
+        # autoreset envs were simulated from a finished state: discard them
+        ended = done & ~autoreset if autoreset.any() else done.copy()
+        if ended.any():
+            reach_avoid = in_goal & (self._episode_violations == 0)  # reach G, never leave K (as the single env)
+            episode = {"episode_cost": self._episode_cost, "episode_violations": self._episode_violations,
+                       "episode_max_constraint": self._episode_max_c, "episode_success": reach_avoid,
+                       "is_success": reach_avoid, "time_to_goal": self._time_to_goal,
+                       "episode_saturated_steps": self._episode_saturated}
+            episode = {key: np.where(ended, value, value.dtype.type(0)) for key, value in episode.items()}
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             # as SyncVectorEnv builds it: entries of the envs that did not end are zero and masked out
             final_info = {key: (value & ended if key.startswith("_") else _zero_where_not(value, ended))
                           for key, value in info.items()}
             for key, value in episode.items():
-                final_info[key], final_info[f"_{key}"] = np.where(ended, value, np.zeros_like(value)), ended.copy()
+                final_info[key], final_info[f"_{key}"] = value, ended
             final_obs = np.full(n, None, dtype=object)
             for i in np.flatnonzero(ended):
                 final_obs[i] = obs[i].copy()
             idx = np.flatnonzero(ended)
-            self._reset_envs(idx)
-            r_obs, r_cons, r_max_c, r_in_goal = self._evaluate_restarted(idx)
+            r_obs, r_cons, r_max_c, r_in_goal = self._restart(idx)
             obs[idx] = self._observation(r_obs)
             info = self._merge_reset_info(info, idx, np.stack(r_cons, axis=1), r_max_c, r_in_goal)
-            info["final_obs"], info["_final_obs"] = final_obs, ended.copy()
-            info["final_info"], info["_final_info"] = final_info, ended.copy()
+            info["final_obs"], info["_final_obs"] = final_obs, ended
+            info["final_info"], info["_final_info"] = final_info, ended
         elif ended.any():
             for key, value in episode.items():
-                info[key], info[f"_{key}"] = np.where(ended, value, np.zeros_like(value)), ended.copy()
+                info[key], info[f"_{key}"] = value, ended
 
         if autoreset.any():  # NEXT_STEP: these envs were done; this call starts their new episode
             idx = np.flatnonzero(autoreset)
-            self._reset_envs(idx)
-            r_obs, r_cons, r_max_c, r_in_goal = self._evaluate_restarted(idx)
+            r_obs, r_cons, r_max_c, r_in_goal = self._restart(idx)
             obs[idx] = self._observation(r_obs)
             reward[idx] = 0.0
             terminated[idx] = False
@@ -340,16 +371,27 @@ class ViableMarineVectorEnv(VectorEnv):
 
     def _simulate(self, a0: np.ndarray, a1: np.ndarray, cx, cy, velocity_errors, obs_errors):
         """One control period of every sub-env under the current ``(cx, cy)``, observed through the estimate
-        under the current of the next period: the compiled loop, or the kernels on numpy arrays."""
+        under the current of the next period: the compiled loop, or the kernels on numpy arrays.
+
+        :return: observation, constraints, worst constraint, thrusts, saturation, goal distance and flag, the
+            sub-envs whose state diverged (None: none) and the states they go back to
+        """
         n = self.num_envs
         if self._batch is not None:
-            obs, cons, out = self._batch_out
-            as_n = lambda v: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,))  # noqa: E731
+            obs, cons, out = empty_outputs(n)  # fresh each step: returned without a copy
+
+            def as_n(v):
+                if isinstance(v, np.ndarray):
+                    return np.ascontiguousarray(np.broadcast_to(v.astype(np.float64, copy=False), (n,)))
+                return self._zeros_n if v == 0.0 else np.full(n, float(v))
+
             self._batch(self._S, self._AP, self._P, np.ascontiguousarray(velocity_errors),
                         np.ascontiguousarray(obs_errors), a0, a1, as_n(cx), as_n(cy), as_n(self._cx), as_n(self._cy),
                         obs, cons, out)
-            return (obs.copy(), cons.copy(), out[:, 3].copy(), out[:, 0].copy(), out[:, 1].copy(), out[:, 2] > 0.5,
-                    out[:, 4].copy(), out[:, 5] > 0.5)
+            diverged = out[6] > 0.5  # those kept their last finite state in S
+            return (obs, cons, out[3], out[0], out[1], out[2] > 0.5, out[4], out[5] > 0.5,
+                    diverged if diverged.any() else None, self._S)
+        previous = self._S  # replaced below, not written: the states a diverged sub-env goes back to
         S, AP, f_p, f_st, saturated, worst_c = self._step_kernel(*self._S, a0, a1, cx, cy, *self._AP,
                                                                  *velocity_errors, *self._P)
         self._S = np.stack(S)
@@ -359,8 +401,9 @@ class ViableMarineVectorEnv(VectorEnv):
             entries = self._evaluate(*(self._S + obs_errors), self._cx, self._cy)[0]
         saturated = np.broadcast_to(saturated, (n,)).copy()
         f_p, f_st = np.broadcast_to(f_p, (n,)).astype(np.float64), np.broadcast_to(f_st, (n,)).astype(np.float64)
+        diverged = ~np.isfinite(self._S).all(axis=0)
         return (self._observation(entries), np.stack(cons, axis=1), worst_c, f_p, f_st, saturated, goal_distance,
-                in_goal)
+                in_goal, diverged if diverged.any() else None, previous)
 
     def _contain_divergence(self, previous, diverged, obs, cons, worst_c, goal_distance, in_goal):
         """Sub-envs whose integration left the floats (a period beyond RK4's stability): they keep their last
@@ -399,11 +442,15 @@ class ViableMarineVectorEnv(VectorEnv):
         info["cost"][idx] = 0.0
         info["success"][idx] = in_goal
         info["time"][idx] = 0.0
-        info["state_estimate"][idx] = self.state_estimate[idx]
+        info["state_estimate"][idx] = self._estimate_of(idx).T
+        reported = None  # the step keys' mask without idx: a new array (the others' mask may be shared)
         for key in _STEP_KEYS:
             info[key][idx] = 0
-            info[f"_{key}"][idx] = False
-            if not info[f"_{key}"].any():  # as SyncVectorEnv: a key no sub-env reported is absent
+            if reported is None:
+                reported = info[f"_{key}"].copy()
+                reported[idx] = False
+            info[f"_{key}"] = reported
+            if not reported.any():  # as SyncVectorEnv: a key no sub-env reported is absent
                 del info[key], info[f"_{key}"]
         return info
 
