@@ -26,7 +26,8 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
     observed through the estimate ``S + EO`` (``EO`` (6, N): the errors of the next period; zeros without
     error) under ``(cx_obs, cy_obs)`` (the next period's current). ``obs`` (N, 18) float32, ``cons`` (N, 5)
     (of the true state) and ``out`` (7, N): ``f_p, f_st, saturated, worst_c, goal_distance, in_goal``
-    (true state) and ``diverged`` (the new state is not finite: ``S`` keeps the last finite one) are filled. Cached on the kernels (which :meth:`EnvConfig.kernels` caches on the
+    (true state) and ``diverged`` (the new state is not finite: ``S`` keeps the last finite one) are filled.
+    Cached on the kernels (which :meth:`EnvConfig.kernels` caches on the
     parameters): envs of one configuration share one compilation.
     """
     high = OBSERVATION_HIGH.copy()
@@ -73,3 +74,74 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
 def empty_outputs(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fresh ``obs, cons, out`` of one step (returned to the caller as they are: no copy, nothing reused)."""
     return np.empty((n, len(OBSERVATION_HIGH)), np.float32), np.empty((n, 5)), np.empty((7, n))
+
+
+@lru_cache(maxsize=4)
+def make_bookkeeping(jit: Callable) -> Callable:
+    """Build ``bookkeep(worst_c, goal_distance, in_goal, saturated, diverged, a0, a1, reward_par, flags, steps,
+    goal_before, acc_cost, acc_violations, acc_saturated, acc_max_c, time_to_goal, reward, cost, violation,
+    terminated, truncated, t) -> None``: the vector env's bookkeeping of one step in one loop, the same
+    operations as its numpy path (:meth:`EnvConfig.reward`, the episode's accumulators, the flags).
+
+    ``reward_par``: ``progress_weight, dt, goal_bonus, time_penalty, effort_weight, violation_penalty,
+    violation tolerance``; ``flags``: ``terminate_on_violation, terminate_on_success, max_episode_steps``.
+    ``steps``, ``goal_before`` and the accumulators are updated in place; the last six arrays are filled.
+    """
+
+    def bookkeep(worst_c, goal_distance, in_goal, saturated, diverged, a0, a1, reward_par, flags, steps,
+                 goal_before, acc_cost, acc_violations, acc_saturated, acc_max_c, time_to_goal, reward, cost,
+                 violation, terminated, truncated, t):
+        progress, dt, bonus, time_penalty, effort, penalty, tolerance = (
+            reward_par[0], reward_par[1], reward_par[2], reward_par[3], reward_par[4], reward_par[5], reward_par[6])
+        on_violation, on_success, horizon = flags[0] != 0, flags[1] != 0, flags[2]
+        for i in range(worst_c.shape[0]):
+            steps[i] += 1
+            worst = worst_c[i]
+            v = worst > tolerance
+            c = 1.0 if v else 0.0
+            g = 1.0 if in_goal[i] else 0.0
+            reward[i] = (progress * (goal_before[i] - goal_distance[i])
+                         + dt * (bonus * g - time_penalty - effort * (a0[i] * a0[i] + a1[i] * a1[i]))
+                         - penalty * c)
+            goal_before[i] = goal_distance[i]
+            t[i] = steps[i] * dt
+            violation[i], cost[i] = v, c
+            acc_cost[i] += c
+            acc_violations[i] += 1 if v else 0
+            acc_saturated[i] += 1 if saturated[i] else 0
+            m = acc_max_c[i]
+            if m == m and (worst != worst or worst > m):  # np.maximum: NaN wins
+                acc_max_c[i] = worst
+            if in_goal[i] and time_to_goal[i] == np.inf:
+                time_to_goal[i] = t[i]
+            ended = (v and on_violation) or (in_goal[i] and on_success) or diverged[i]
+            terminated[i] = ended
+            truncated[i] = steps[i] >= horizon and not ended
+
+    return jit(bookkeep)
+
+
+@lru_cache(maxsize=32)
+def make_batch_evaluate(evaluate: Callable, jit: Callable) -> Callable:
+    """Build ``evaluate_columns(X, cx, cy, obs, cons, out) -> None``: the task kernel on the states ``X``
+    (6, k) under the currents ``(cx, cy)`` (k,), as :func:`make_batch_step` evaluates them: ``obs`` (k, 18)
+    float32 (clipped), ``cons`` (k, 5) and ``out`` (3, k): ``max_c, goal_distance, in_goal`` are filled.
+    The vector env evaluates the sub-envs it resets with it (a few per step: numpy's per-call cost would
+    dominate)."""
+    high = OBSERVATION_HIGH.copy()
+
+    def evaluate_columns(X, cx, cy, obs, cons, out):
+        n_obs = high.shape[0]
+        for i in range(X.shape[1]):
+            entries, c, max_c, goal_distance, in_goal = evaluate(X[0, i], X[1, i], X[2, i], X[3, i], X[4, i],
+                                                                 X[5, i], cx[i], cy[i])
+            for k in range(n_obs):
+                value = entries[k]
+                obs[i, k] = min(max(value, -high[k]), high[k])
+            for k in range(5):
+                cons[i, k] = c[k]
+            out[0, i] = max_c
+            out[1, i] = goal_distance
+            out[2, i] = 1.0 if in_goal else 0.0
+
+    return jit(evaluate_columns)

@@ -24,7 +24,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import kernel_ops
-from ._batch import empty_outputs, make_batch_step
+from ._batch import empty_outputs, make_batch_evaluate, make_batch_step, make_bookkeeping
 from .currents import MAX_PRECOMPUTED_STEPS
 from .env import VIOLATION_TOLERANCE, EnvConfig
 from .task import OBSERVATION_HIGH
@@ -83,14 +83,23 @@ class ViableMarineVectorEnv(VectorEnv):
         if accelerate and compiled is None:
             raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
         self._batch = None
+        self._bookkeep = self._evaluate_columns = None
         if compiled is not None:
             self._batch = make_batch_step(*cfg.kernels(compiled), compiled.jit)
+            self._evaluate_columns = make_batch_evaluate(cfg.kernels(compiled)[1], compiled.jit)
+            self._bookkeep = make_bookkeeping(compiled.jit)
+            self._reward_par = np.array([cfg.progress_weight, cfg.dt, cfg.goal_bonus, cfg.time_penalty,
+                                         cfg.effort_weight, cfg.violation_penalty, VIOLATION_TOLERANCE], dtype=float)
+            self._flags = np.array([cfg.terminate_on_violation, cfg.terminate_on_success, cfg.max_episode_steps],
+                                   dtype=np.int64)
+        self._no_divergence = np.zeros(n, dtype=bool)  # read only
         self._zeros_n = np.zeros(n)  # read only: the still water's current of every sub-env, for the compiled loop
         self.accelerated = self._batch is not None
         self._S = np.zeros((6, n))
         self._AP = np.zeros((4, n))  # the autopilot's state: u_ref, r_ref, integrals
         self._P = np.repeat(cfg.draw_plant(None)[:, None], n, axis=1) if cfg.plant != "random" else np.zeros((13, n))
         self._errors = None  # (N, steps + 1, 6) the estimate's errors of each sub-env's episode
+        self._draws_errors = not cfg.measurement_error.is_zero  # else draw_errors is None (and draws nothing)
         self._zero_errors = np.zeros((6, n))
         self._rngs: list[np.random.Generator] | None = None
         self._steps = np.zeros(n, dtype=np.int64)
@@ -117,6 +126,8 @@ class ViableMarineVectorEnv(VectorEnv):
     @property
     def state_estimate(self) -> np.ndarray:
         """The state estimates ``(N, 6)`` the autopilot, the filter and the policy see (see the single env)."""
+        if self._errors is None:
+            return self._S.T.copy()
         return (self._S + self._error_at(self._steps)).T.copy()
 
     def _error_at(self, steps: np.ndarray) -> np.ndarray:
@@ -180,7 +191,7 @@ class ViableMarineVectorEnv(VectorEnv):
     def _reset_envs(self, indices: np.ndarray, states: np.ndarray | None = None):
         """Draw new episodes for the given sub-envs, each from its own generator (as a single env does).
 
-        :return: the evaluation ``(entries, cons, max_c, goal_distance, in_goal)`` of their new true states,
+        :return: the evaluation ``(obs, cons, max_c, goal_distance, in_goal)`` of their new true states,
             or None for no sub-env
         """
         cfg = self.config
@@ -197,7 +208,7 @@ class ViableMarineVectorEnv(VectorEnv):
                 self._noise[i] = noise
             if random_plant:  # the same draws, in the same order, as the single env's reset
                 self._P[:, i] = cfg.draw_plant(rng)
-            errors = cfg.draw_errors(rng)
+            errors = cfg.draw_errors(rng) if self._draws_errors else None
             if errors is not None:
                 if self._errors is None:
                     self._errors = np.zeros((self.num_envs,) + errors.shape)
@@ -213,12 +224,24 @@ class ViableMarineVectorEnv(VectorEnv):
         self._episode_cost[idx] = 0.0
         self._episode_violations[idx] = 0
         self._episode_saturated[idx] = 0
-        evaluation = self._evaluate(*self._S[:, idx], self._cx_at(idx), self._cy_at(idx))
-        _, _, max_c, goal_distance, in_goal = evaluation
+        obs, cons, max_c, goal_distance, in_goal = evaluation = self._evaluate_at(idx, self._S[:, idx])
         self._goal_distance[idx] = goal_distance
         self._episode_max_c[idx] = max_c
         self._time_to_goal[idx] = np.where(in_goal, 0.0, math.inf)
         return evaluation
+
+    def _evaluate_at(self, idx: np.ndarray, states: np.ndarray):
+        """Observation (clipped, float32), constraints, worst constraint, goal distance and flag of the states
+        ``(6, len(idx))`` of the sub-envs ``idx``, under their currents."""
+        if self._evaluate_columns is None:
+            entries, cons, max_c, goal_distance, in_goal = self._evaluate(*states, self._cx_at(idx),
+                                                                          self._cy_at(idx))
+            return self._observation(entries), np.stack(cons, axis=1), max_c, goal_distance, in_goal
+        k = len(idx)
+        cx, cy = ((np.full(k, float(c)) if np.isscalar(c) else c[idx]) for c in (self._cx, self._cy))
+        obs, cons, out = np.empty((k, len(OBSERVATION_HIGH)), np.float32), np.empty((k, 5)), np.empty((3, k))
+        self._evaluate_columns(np.ascontiguousarray(states, dtype=np.float64), cx, cy, obs, cons, out)
+        return obs, cons, out[0], out[1], out[2] > 0.5
 
     def _noise_rows(self, k: np.ndarray) -> np.ndarray:
         """Row ``k[i]`` of each sub-env's current noise."""
@@ -227,12 +250,12 @@ class ViableMarineVectorEnv(VectorEnv):
         return np.array([noise[j] for noise, j in zip(self._noise, k.tolist())])
 
     def _restart(self, idx: np.ndarray):
-        """Reset the sub-envs ``idx`` (:meth:`_reset_envs`); return their observation entries (of the
-        estimate), constraints, worst constraint and goal flag (of the true state)."""
-        entries, cons, max_c, _, in_goal = self._reset_envs(idx)
+        """Reset the sub-envs ``idx`` (:meth:`_reset_envs`); return their observation (of the estimate),
+        constraints, worst constraint and goal flag (of the true state)."""
+        obs, cons, max_c, _, in_goal = self._reset_envs(idx)
         if self._errors is not None:
-            entries = self._evaluate(*self._estimate_of(idx), self._cx_at(idx), self._cy_at(idx))[0]
-        return entries, cons, max_c, in_goal
+            obs = self._evaluate_at(idx, self._estimate_of(idx))[0]
+        return obs, cons, max_c, in_goal
 
     def _cx_at(self, idx):
         return self._cx if np.isscalar(self._cx) else self._cx[idx]
@@ -295,28 +318,36 @@ class ViableMarineVectorEnv(VectorEnv):
         if diverged is not None:  # never carry on from a NaN state (the single env raises): a violation that ends it
             obs, cons, worst_c, goal_distance, in_goal = self._contain_divergence(
                 previous, diverged, obs, cons, worst_c, goal_distance, in_goal)
-        self._steps += 1
-
-        violation = worst_c > VIOLATION_TOLERANCE
-        cost = violation.astype(np.float64)
-        reward = cfg.reward(self._goal_distance, goal_distance, in_goal, a0, a1, violation)
-        self._goal_distance = goal_distance
-        t = self._steps * cfg.dt
-        self._episode_cost += cost
-        self._episode_violations += violation
-        self._episode_saturated += saturated
-        np.maximum(self._episode_max_c, worst_c, out=self._episode_max_c)
-        reached = in_goal & (self._time_to_goal == math.inf)
-        if reached.any():
-            self._time_to_goal[reached] = t[reached]
-        terminated = violation.copy() if cfg.terminate_on_violation else np.zeros(n, dtype=bool)
-        if cfg.terminate_on_success:
-            terminated |= in_goal
-        if diverged is not None:
-            terminated |= diverged
-        truncated = self._steps >= cfg.max_episode_steps
-        if truncated.any():
-            truncated &= ~terminated
+        if self._bookkeep is not None:  # reward, accumulators and flags in one compiled loop
+            reward, cost, t = np.empty(n), np.empty(n), np.empty(n)
+            violation, terminated, truncated = np.empty(n, bool), np.empty(n, bool), np.empty(n, bool)
+            self._bookkeep(worst_c, goal_distance, in_goal, saturated,
+                           self._no_divergence if diverged is None else diverged, a0, a1, self._reward_par,
+                           self._flags, self._steps, self._goal_distance, self._episode_cost,
+                           self._episode_violations, self._episode_saturated, self._episode_max_c,
+                           self._time_to_goal, reward, cost, violation, terminated, truncated, t)
+        else:
+            self._steps += 1
+            violation = worst_c > VIOLATION_TOLERANCE
+            cost = violation.astype(np.float64)
+            reward = cfg.reward(self._goal_distance, goal_distance, in_goal, a0, a1, violation)
+            self._goal_distance = goal_distance
+            t = self._steps * cfg.dt
+            self._episode_cost += cost
+            self._episode_violations += violation
+            self._episode_saturated += saturated
+            np.maximum(self._episode_max_c, worst_c, out=self._episode_max_c)
+            reached = in_goal & (self._time_to_goal == math.inf)
+            if reached.any():
+                self._time_to_goal[reached] = t[reached]
+            terminated = violation.copy() if cfg.terminate_on_violation else np.zeros(n, dtype=bool)
+            if cfg.terminate_on_success:
+                terminated |= in_goal
+            if diverged is not None:
+                terminated |= diverged
+            truncated = self._steps >= cfg.max_episode_steps
+            if truncated.any():
+                truncated &= ~terminated
         done = terminated | truncated
         estimate = self._S.T.copy() if self._errors is None else (self._S + obs_errors).T.copy()
         info = {"constraints": cons, "max_constraint": worst_c, "violation": violation, "cost": cost,
@@ -346,8 +377,8 @@ class ViableMarineVectorEnv(VectorEnv):
                 final_obs[i] = obs[i].copy()
             idx = np.flatnonzero(ended)
             r_obs, r_cons, r_max_c, r_in_goal = self._restart(idx)
-            obs[idx] = self._observation(r_obs)
-            info = self._merge_reset_info(info, idx, np.stack(r_cons, axis=1), r_max_c, r_in_goal)
+            obs[idx] = r_obs
+            info = self._merge_reset_info(info, idx, r_cons, r_max_c, r_in_goal)
             info["final_obs"], info["_final_obs"] = final_obs, ended
             info["final_info"], info["_final_info"] = final_info, ended
         elif ended.any():
@@ -357,11 +388,11 @@ class ViableMarineVectorEnv(VectorEnv):
         if autoreset.any():  # NEXT_STEP: these envs were done; this call starts their new episode
             idx = np.flatnonzero(autoreset)
             r_obs, r_cons, r_max_c, r_in_goal = self._restart(idx)
-            obs[idx] = self._observation(r_obs)
+            obs[idx] = r_obs
             reward[idx] = 0.0
             terminated[idx] = False
             truncated[idx] = False
-            info = self._merge_reset_info(info, idx, np.stack(r_cons, axis=1), r_max_c, r_in_goal)
+            info = self._merge_reset_info(info, idx, r_cons, r_max_c, r_in_goal)
             done = terminated | truncated
 
         self._prev_done = done
