@@ -1,8 +1,9 @@
-"""Speed of the hot paths, measured side by side in one run (medians of repeats): env step, vector env,
-filter solve, and training with the filter in the loop.
+"""Speed of the hot paths, measured side by side in one run (medians of repeats): env step, vector env (bare
+and behind the filter), one filter call (against the same call with OSQP), batched solves, and PPO training
+with and without the filter in the loop (still water, and ``uncertainty="realistic"`` with the robust filter).
 
-    python -m scripts.bench_speed --out results/speed            # about 3 minutes
-    python -m scripts.bench_speed --quick                        # a smaller budget
+    python -m scripts.bench_speed --out results/speed            # about 15 minutes (2 cores)
+    python -m scripts.bench_speed --quick                        # a smaller budget, about 3 minutes
 
 Machines here are shared and noisy: read the ratios (measured in the same run), not the absolute times.
 """
@@ -10,6 +11,7 @@ Machines here are shared and noisy: read the ratios (measured in the same run), 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -19,6 +21,20 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence the process's stdout (file descriptor 1, where C libraries print) for the block."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -131,6 +147,62 @@ def vector_kernel_share(n: int, steps: int) -> dict:
             f"whole step N={n} [s per vehicle-step]": total / (steps * n)}
 
 
+def filtered_vector_throughput(sizes, budget: int, repeats: int) -> dict:
+    """Env-steps per second of the native vector env, bare and behind ``VectorSafetyFilterWrapper`` (the QP
+    filter of ``QPSafetyFilter.from_env``), random actions, measured alternately."""
+    from safety_filter import QPSafetyFilter, VectorSafetyFilterWrapper
+    from viable_marine_env import ViableMarineVectorEnv
+
+    out = {}
+    for n in sizes:
+        steps = max(5, budget // n)
+        actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
+        bare = ViableMarineVectorEnv(n)
+        base = ViableMarineVectorEnv(n)
+        filtered = VectorSafetyFilterWrapper(base, QPSafetyFilter.from_env(base))
+        times = {"bare": [], "filtered": []}
+        for env in (bare, filtered):
+            env.reset(seed=0)
+            env.step(actions[0])
+        for r in range(repeats):
+            for label, env in ((("bare", bare), ("filtered", filtered)) if r % 2 == 0
+                               else (("filtered", filtered), ("bare", bare))):
+                times[label].append(_median_time(lambda env=env: [env.step(a) for a in actions], 1))
+        out[f"vector env N={n}"] = n * steps / float(np.median(times["bare"]))
+        out[f"filtered vector env N={n}"] = n * steps / float(np.median(times["filtered"]))
+    return out
+
+
+def single_filter_call(calls: int, repeats: int) -> dict:
+    """Seconds per ``QPSafetyFilter.from_env(env).filter(state (6,), command (2,))`` (still water, the exact
+    solve) and the same call with ``solver="osqp"``, over the same states and commands."""
+    import gymnasium as gym
+
+    from safety_filter import QPSafetyFilter
+
+    env = gym.make("ViableMarine-v0")
+    rng = np.random.default_rng(0)
+    states, commands = [], []
+    env.reset(seed=0)
+    for _ in range(calls):
+        states.append(env.unwrapped.state_estimate)
+        commands.append(rng.uniform([-0.3, -0.6], [0.3, 0.6]))
+        _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        if terminated or truncated:
+            env.reset()
+    out = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for label, solver, count in (("exact", "exact", calls), ("osqp", "osqp", max(1, calls // 20))):
+            flt = QPSafetyFilter.from_env(env, solver=solver)
+            pairs = list(zip(states, commands))[:count]
+            with _quiet_stdout():  # OSQP's C code prints "Polishing not needed" whatever its verbosity
+                flt.filter(states[0], commands[0])
+                out[f"one filter call {label} [s]"] = _median_time(lambda: [flt.filter(s, c) for s, c in pairs],
+                                                                   repeats) / count
+    return out
+
+
 def filter_speed(problems: int, sizes, repeats: int) -> dict:
     """One exact solve against qpsolvers' OSQP on the same problems; batched solves per second."""
     import qpsolvers
@@ -160,7 +232,7 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
 
     out["exact one solve [s]"] = _median_time(one_by_one, repeats) / k
     P = 2.0 * np.diag(weights)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _quiet_stdout():
         warnings.simplefilter("ignore")
 
         def osqp_default():
@@ -190,23 +262,31 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
     return out
 
 
-def training_throughput(timesteps: int, repeats: int) -> dict:
-    """PPO steps per second with and without the QP filter in the loop (medians of interleaved runs)."""
+def training_throughput(timesteps: int, repeats: int, scenarios=("nominal", "realistic")) -> dict:
+    """PPO steps per second (16 native envs) with and without the QP filter in the loop, per scenario
+    (``"realistic"``: ``uncertainty="realistic"``, where the filter is the robust one): medians of interleaved
+    runs, who runs first alternating."""
     import tempfile
 
-    from agents.train import train
+    from agents.train import SCENARIOS, train
 
-    out = {"none": [], "qp": []}
+    runs = [(scenario, flt) for scenario in scenarios if scenario in SCENARIOS for flt in ("none", "qp")]
+    times = {run: [] for run in runs}
     with tempfile.TemporaryDirectory() as tmp:
-        for flt in ("none", "qp"):  # untimed: compilation and torch's first calls
-            train("ppo", flt, seed=0, timesteps=2048, out=Path(tmp) / f"warmup_{flt}")
+        for scenario, flt in runs:  # untimed: compilation and torch's first calls
+            train("ppo", flt, seed=0, timesteps=2048, n_envs=16, scenario=scenario,
+                  out=Path(tmp) / f"warmup_{scenario}_{flt}")
         for r in range(repeats):
-            for flt in (("none", "qp") if r % 2 == 0 else ("qp", "none")):  # alternate who runs first
+            for scenario, flt in (runs if r % 2 == 0 else runs[::-1]):
                 t = time.perf_counter()
-                train("ppo", flt, seed=r, timesteps=timesteps, out=Path(tmp) / f"{flt}{r}")
-                out[flt].append(timesteps / (time.perf_counter() - t))
-    return {"PPO steps/s without filter": float(np.median(out["none"])),
-            "PPO steps/s with QP filter": float(np.median(out["qp"]))}
+                train("ppo", flt, seed=r, timesteps=timesteps, n_envs=16, scenario=scenario,
+                      out=Path(tmp) / f"{scenario}_{flt}{r}")
+                times[(scenario, flt)].append(timesteps / (time.perf_counter() - t))
+    out = {}
+    for (scenario, flt), values in times.items():
+        out[f"PPO steps/s {scenario} {'with QP filter' if flt == 'qp' else 'without filter'}"] = float(
+            np.median(values))
+    return out
 
 
 def main(argv=None) -> None:
@@ -222,8 +302,10 @@ def main(argv=None) -> None:
                                           sync_sizes=(1, 64, 1024))
     results["vector"].update(vector_kernel_share(1024, 50 if q else 300))
     results["vector"]["SyncVectorEnv N=1024, pure Python single envs"] = sync_pure_python(1024, 5 if q else 20)
+    results["vector"].update(filtered_vector_throughput((1024, 4096), 100_000 if q else 400_000, 3 if q else 5))
     results["filter"] = filter_speed(300 if q else 2000, (1, 64, 1024, 16384), 3 if q else 5)
-    results["training"] = training_throughput(20_000 if q else 100_000, 1 if q else 5)
+    results["filter"].update(single_filter_call(2000 if q else 10_000, 5 if q else 7))
+    results["training"] = training_throughput(10_000 if q else 100_000, 1 if q else 5)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "speed.json").write_text(json.dumps(results, indent=2))
 
@@ -254,6 +336,13 @@ def main(argv=None) -> None:
     lines.append(f"| SyncVectorEnv N = 1024 of single envs without numba (VIABLE_MARINE_JIT=0) | {sync_pure:,.0f} steps/s | "
                  f"native N = 1024 is {v.get('native N=1024', v['native numpy N=1024']) / sync_pure:.0f}x, "
                  f"its numpy path {v['native numpy N=1024'] / sync_pure:.0f}x |")
+    for n in (1024, 4096):
+        bare, filtered = v[f"vector env N={n}"], v[f"filtered vector env N={n}"]
+        lines.append(f"| native vector env N = {n}, bare / behind VectorSafetyFilterWrapper (QP), random actions | "
+                     f"{bare:,.0f} / {filtered:,.0f} steps/s | filtered {filtered / bare * 100:.0f}% |")
+    one, osqp = f["one filter call exact [s]"], f["one filter call osqp [s]"]
+    lines.append(f"| one filter call, state (6,), command (2,), still water: exact / solver='osqp' | "
+                 f"{one * 1e6:.1f} / {osqp * 1e6:.0f} us | {osqp / one:.0f}x faster |")
     lines.append(f"| one exact solve / one OSQP solve (qpsolvers, default tolerances) | "
                  f"{f['exact one solve [s]'] * 1e6:.1f} / {f['osqp (default tolerances) one solve [s]'] * 1e6:.0f} us | "
                  f"{f['osqp (default tolerances) one solve [s]'] / f['exact one solve [s]']:.0f}x faster |")
@@ -263,13 +352,16 @@ def main(argv=None) -> None:
     for n in (1, 64, 1024, 16384):
         lines.append(f"| batched exact solves, N = {n} | {f[f'solves/s compiled N={n}']:,.0f} /s (numpy path "
                      f"{f[f'solves/s numpy N={n}']:,.0f} /s); whole filter {f[f'filter calls (rows + solve) per state/s N={n}']:,.0f} states/s | |")
-    lines.append(f"| PPO training, without / with the QP filter in the loop | {t['PPO steps/s without filter']:,.0f} / "
-                 f"{t['PPO steps/s with QP filter']:,.0f} steps/s | "
-                 f"{t['PPO steps/s with QP filter'] / t['PPO steps/s without filter'] * 100:.0f}% |")
+    for scenario, label in (("nominal", "the QP filter"),
+                            ("realistic", "the robust QP filter (uncertainty='realistic')")):
+        if f"PPO steps/s {scenario} without filter" in t:
+            bare, filtered = t[f"PPO steps/s {scenario} without filter"], t[f"PPO steps/s {scenario} with QP filter"]
+            lines.append(f"| PPO training (16 native envs), without / with {label} in the loop | {bare:,.0f} / "
+                         f"{filtered:,.0f} steps/s | {filtered / bare * 100:.0f}% |")
     command = "python -m scripts.bench_speed " + " ".join(argv if argv is not None else sys.argv[1:])
     lines += ["", f"Command: `{command.strip()}`. Medians of repeats; the problem mix of the solver rows: "
               f"{f['status mix (inactive, active, infeasible)']} (inactive, active, infeasible) from states in K "
-              "with random velocities and commands."]
+              "with random velocities and commands. Ratios are of runs side by side in this one process."]
     (args.out / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
