@@ -19,6 +19,7 @@ among the least-violating ones.
 from __future__ import annotations
 
 from enum import IntEnum
+from functools import lru_cache
 from itertools import combinations
 from typing import Any, NamedTuple
 
@@ -305,6 +306,18 @@ def _solve_compiled(kernel, A, b, w_cmd, weights, low, high, tol) -> QPSolution:
     return QPSolution(w, status, active, mult)
 
 
+_BOX_FACES = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
+_BOX_FACES.flags.writeable = False
+
+
+@lru_cache(maxsize=16)
+def _triples(m: int) -> np.ndarray:
+    """The index triples of ``m`` planes (read only: shared by every call)."""
+    triples = np.array(list(combinations(range(m), 3)))
+    triples.flags.writeable = False
+    return triples
+
+
 def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
     """``min_w max_j (A_j w - b_j) / ||A_j||`` over the box, exactly: ``(t*, w*)`` per problem.
 
@@ -321,10 +334,10 @@ def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
     rows = np.concatenate([A * inv[..., None], -np.ones((n, J, 1))], axis=2)
     low = np.broadcast_to(np.asarray(low, dtype=float), (n, 2))
     high = np.broadcast_to(np.asarray(high, dtype=float), (n, 2))
-    box = np.broadcast_to(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]), (n, 4, 3))
+    box = np.broadcast_to(_BOX_FACES, (n, 4, 3))
     P = np.concatenate([rows, box], axis=1)
     q = np.concatenate([np.where(keep, b * inv, np.inf), high[:, :1], -low[:, :1], high[:, 1:], -low[:, 1:]], axis=1)
-    triples = np.array(list(combinations(range(J + 4), 3)))
+    triples = _triples(J + 4)
     M = P[:, triples]  # (n, T, 3, 3)
     rhs = q[:, triples]  # (n, T, 3)
     with np.errstate(all="ignore"):  # singular triples (parallel planes) are expected and skipped
