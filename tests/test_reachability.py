@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from viable_marine_env.reachability import (CaptureBasin, Grid, ViabilityKernel, _in_goal, _margin,
+from viable_marine_env.reachability import (CaptureBasin, Grid, ViabilityKernel, _in_goal, k_margin,
                                             simulate_kinematic)
 from viable_marine_env.viability import sample_viable_states
 
@@ -36,7 +36,7 @@ def starts():
 
 def test_goal_nodes_have_time_zero(coarse):
     nodes = coarse.grid.nodes()
-    goal = _in_goal(nodes, coarse.problem) & (_margin(nodes, coarse.problem) >= 0)
+    goal = _in_goal(nodes, coarse.problem) & (k_margin(nodes, coarse.problem) >= 0)
     assert goal.sum() > 50  # the grid resolves G
     assert np.all(coarse.time.ravel()[goal] == 0.0)
     assert np.all(coarse.time.ravel()[~goal] > 0.0)
@@ -44,11 +44,11 @@ def test_goal_nodes_have_time_zero(coarse):
 
 def test_nodes_outside_K_are_never_in_the_basin(coarse, rng):
     nodes = coarse.grid.nodes()
-    off = _margin(nodes, coarse.problem) < 0
+    off = k_margin(nodes, coarse.problem) < 0
     assert off.any()
     assert np.all(np.isinf(coarse.time.ravel()[off]))
     poses = rng.uniform([-1.6, -1.6, -1.2], [0.0, 1.6, 1.2], size=(5000, 3))
-    outside = _margin(poses, coarse.problem) < 0
+    outside = k_margin(poses, coarse.problem) < 0
     assert outside.sum() > 1000
     assert np.all(np.isinf(coarse.time_to_goal(poses[outside])))
     assert not coarse.contains(poses[outside], 30.0).any()
@@ -232,7 +232,7 @@ def robust_kernel(cache):
 def test_robust_kernel_lies_in_K_and_shrinks_with_time(robust_kernel, cache, rng):
     nodes = robust_kernel.grid.nodes()
     in_kernel = robust_kernel.value.ravel() >= 0
-    assert np.all(_margin(nodes[in_kernel], robust_kernel.problem) >= 0)
+    assert np.all(k_margin(nodes[in_kernel], robust_kernel.problem) >= 0)
     share = robust_kernel.share_of_K()
     assert 0.5 < share < 1.0  # the current pushes some states of K out: not all of K is viable
     short = ViabilityKernel.compute(current_bound=0.05, resolution="coarse", horizon=2.0, n_directions=8,
@@ -240,7 +240,7 @@ def test_robust_kernel_lies_in_K_and_shrinks_with_time(robust_kernel, cache, rng
     assert np.all(short.value.ravel()[in_kernel] >= 0)  # viable for 10 s is viable for 2 s
     assert short.share_of_K() >= share
     poses = rng.uniform([-1.5, -1.5, -1.05], [-0.15, 1.5, 1.05], size=(5000, 3))
-    assert not robust_kernel.contains(poses[_margin(poses, robust_kernel.problem) < 0]).any()
+    assert not robust_kernel.contains(poses[k_margin(poses, robust_kernel.problem) < 0]).any()
 
 
 def test_robust_basin_is_inside_the_still_water_basin(coarse, cache, starts):
