@@ -105,7 +105,8 @@ def test_quick_benchmark_table_has_every_column(tmp_path):
     assert {"convergent law (17)", "switching law (26), the paper's filter", "convergent law + QP filter",
             "PPO trained without filter", "PPO trained with QP filter",
             "PPO trained without, deployed with QP filter", "PPO-Lagrangian trained without filter",
-            "PPO-Lagrangian trained without, deployed with QP filter"} == labels
+            "PPO-Lagrangian trained without, deployed with QP filter", "capture basin (upper bound)",
+            "basin policy + QP filter"} == labels
     rows = list(csv.DictReader(open(tmp_path / "table.csv")))
     assert len(rows) == len(table) and "success_rate_std" in rows[0]
     data = json.loads((tmp_path / "table.json").read_text())
@@ -121,6 +122,10 @@ def test_quick_benchmark_table_has_every_column(tmp_path):
     assert not np.isfinite(by_label["switching law (26), the paper's filter"]["train_episodes_left_k"])
     assert "| - | - | - |" in (tmp_path / "table.md").read_text()
     assert by_label["PPO trained with QP filter"]["train_episodes_left_k"] == 0
+    # the yardstick bounds every row from above (the kinematic basin, on the same starts)
+    bound = by_label["capture basin (upper bound)"]["success_rate"]
+    assert by_label["capture basin (upper bound)"]["violation_rate"] == 0.0
+    assert all(row["success_rate"] <= bound for row in table)
     for label in ("PPO trained without filter", "PPO-Lagrangian trained without filter"):
         assert by_label[label]["train_episodes_left_k"] > 0  # learning without the filter leaves K
     # resumed: nothing is trained or evaluated again
@@ -156,7 +161,7 @@ def test_benchmark_fans_out_over_ray_with_the_same_jobs(tmp_path):
                               scenarios=("nominal",))
     finally:
         ray.shutdown()
-    assert len(table) == 8 and (tmp_path / "table.md").is_file()
+    assert len(table) == 10 and (tmp_path / "table.md").is_file()
 
 
 def test_ppo_lagrangian_trains_from_the_cli_and_records_training_safety(tmp_path):
