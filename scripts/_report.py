@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -31,3 +33,18 @@ def write_report(out: Path, script: str, header: list[str], lines: list[str], no
     (out / "table.md").write_text(text + "\n")
     (out / "table.json").write_text(json.dumps(data, indent=2))
     return text
+
+
+@contextlib.contextmanager
+def quiet_c_stdout():
+    """Silence the process's stdout (file descriptor 1, where C libraries print: OSQP's "Polishing not
+    needed" whatever its verbose flag) for the block."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)

@@ -11,7 +11,6 @@ Machines here are shared and noisy: read the ratios (measured in the same run), 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import subprocess
@@ -22,19 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """Silence the process's stdout (file descriptor 1, where C libraries print) for the block."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    with open(os.devnull, "w") as null:
-        os.dup2(null.fileno(), 1)
-        try:
-            yield
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
+from ._report import quiet_c_stdout
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -196,7 +183,7 @@ def single_filter_call(calls: int, repeats: int) -> dict:
         for label, solver, count in (("exact", "exact", calls), ("osqp", "osqp", max(1, calls // 20))):
             flt = QPSafetyFilter.from_env(env, solver=solver)
             pairs = list(zip(states, commands))[:count]
-            with _quiet_stdout():  # OSQP's C code prints "Polishing not needed" whatever its verbosity
+            with quiet_c_stdout():  # OSQP's C code prints "Polishing not needed" whatever its verbosity
                 flt.filter(states[0], commands[0])
                 out[f"one filter call {label} [s]"] = _median_time(lambda: [flt.filter(s, c) for s, c in pairs],
                                                                    repeats) / count
@@ -232,7 +219,7 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
 
     out["exact one solve [s]"] = _median_time(one_by_one, repeats) / k
     P = 2.0 * np.diag(weights)
-    with warnings.catch_warnings(), _quiet_stdout():
+    with warnings.catch_warnings(), quiet_c_stdout():
         warnings.simplefilter("ignore")
 
         def osqp_default():

@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 import warnings
@@ -23,19 +22,7 @@ import viable_marine_env  # noqa: F401
 from safety_filter import QPSafetyFilter
 from viable_marine_env.viability import sample_viable_states
 
-
-@contextlib.contextmanager
-def _quiet_c_stdout():
-    """OSQP's C code prints "Polishing not needed" on file descriptor 1 whatever its verbose flag."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    with open(os.devnull, "w") as null:
-        os.dup2(null.fileno(), 1)
-        try:
-            yield
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
+from ._report import quiet_c_stdout
 
 
 def main() -> None:
@@ -48,7 +35,7 @@ def main() -> None:
     commands = rng.uniform([-0.3, -0.6], [0.3, 0.6], (n, 2))
     for options in ({"eps_abs": 1e-3}, {"eps_abs": 1e-3, "eps_rel": 1e-3, "polish": False}):
         flt = QPSafetyFilter.from_env(env, solver="osqp", **options)
-        with _quiet_c_stdout():
+        with quiet_c_stdout():
             w, info = flt.filter(states, commands)
         norm = np.linalg.norm(flt.model.rows(states).A, axis=2)
         solved = info["status"] != "backup"
