@@ -318,15 +318,102 @@ def _triples(m: int) -> np.ndarray:
     return triples
 
 
-def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
+def _least_violation_loop(A, b, low, high, triples, t_out, w_out):  # pragma: no cover - compiled by numba
+    """The loop of :func:`least_violation` over the problems: the same planes, triples and tests, each 3x3
+    system solved by Cramer's rule (the numpy path uses LU: the two agree to rounding, a test checks it)."""
+    n, J = b.shape
+    m = J + 4
+    P = np.empty((m, 3))
+    q = np.empty(m)
+    usable = np.empty(m, dtype=np.bool_)
+    for i in range(n):
+        for j in range(J):
+            a0, a1 = A[i, j, 0], A[i, j, 1]
+            norm = np.sqrt(a0 * a0 + a1 * a1)
+            usable[j] = norm > 1e-12
+            inv = 1.0 / norm if usable[j] else 0.0
+            P[j, 0], P[j, 1], P[j, 2] = a0 * inv, a1 * inv, -1.0
+            q[j] = b[i, j] * inv if usable[j] else np.inf
+        for k in range(4):
+            usable[J + k] = True
+            P[J + k, 0] = P[J + k, 1] = P[J + k, 2] = 0.0
+        P[J, 0], q[J] = 1.0, high[0]
+        P[J + 1, 0], q[J + 1] = -1.0, -low[0]
+        P[J + 2, 1], q[J + 2] = 1.0, high[1]
+        P[J + 3, 1], q[J + 3] = -1.0, -low[1]
+        best_t = np.inf
+        best0 = best1 = 0.0
+        for r in range(triples.shape[0]):
+            ia, ib, ic = triples[r, 0], triples[r, 1], triples[r, 2]
+            if not (usable[ia] and usable[ib] and usable[ic]):
+                continue
+            a00, a01, a02 = P[ia, 0], P[ia, 1], P[ia, 2]
+            a10, a11, a12 = P[ib, 0], P[ib, 1], P[ib, 2]
+            a20, a21, a22 = P[ic, 0], P[ic, 1], P[ic, 2]
+            c00 = a11 * a22 - a12 * a21
+            c01 = a12 * a20 - a10 * a22
+            c02 = a10 * a21 - a11 * a20
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            if not abs(det) > 1e-12:
+                continue
+            r0, r1, r2 = q[ia], q[ib], q[ic]
+            x0 = (r0 * c00 + a01 * (a12 * r2 - r1 * a22) + a02 * (r1 * a21 - a11 * r2)) / det
+            x1 = (a00 * (r1 * a22 - a12 * r2) + r0 * c01 + a02 * (a10 * r2 - r1 * a20)) / det
+            x2 = (a00 * (a11 * r2 - r1 * a21) + a01 * (r1 * a20 - a10 * r2) + r0 * c02) / det
+            if not x2 < best_t:  # the first of the smallest, as numpy's argmin
+                continue
+            feasible = True
+            for k in range(m):
+                if usable[k] and P[k, 0] * x0 + P[k, 1] * x1 + P[k, 2] * x2 - q[k] > 1e-9 * (1.0 + abs(q[k])):
+                    feasible = False
+                    break
+            if feasible:
+                best_t, best0, best1 = x2, x0, x1
+        if best_t == np.inf:  # without a usable row the violation is that of the constant rows: the box centre
+            t_out[i] = 0.0
+            w_out[i, 0], w_out[i, 1] = 0.5 * (low[0] + high[0]), 0.5 * (low[1] + high[1])
+        else:  # a vertex on a box face, up to the roundoff of the 3x3 solve
+            t_out[i] = best_t
+            w_out[i, 0] = min(max(best0, low[0]), high[0])
+            w_out[i, 1] = min(max(best1, low[1]), high[1])
+
+
+_LV_KERNEL: list = []
+
+
+def _compiled_least_violation():
+    """The numba-compiled :func:`_least_violation_loop` (cached on disk), or None without numba."""
+    if not _LV_KERNEL:
+        from viable_marine_env.kernel_ops import compiled_scalar_ops
+
+        if compiled_scalar_ops() is None:
+            _LV_KERNEL.append(None)
+        else:
+            import numba
+
+            _LV_KERNEL.append(numba.njit(cache=True)(_least_violation_loop))
+    return _LV_KERNEL[0]
+
+
+def least_violation(A, b, low, high, accelerate: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``min_w max_j (A_j w - b_j) / ||A_j||`` over the box, exactly: ``(t*, w*)`` per problem.
 
     An LP in ``(w, t)``; its optimum is a vertex where three of the planes ``A_j w - ||A_j|| t = b_j``
     and the box faces meet, so all triples are enumerated (this runs only for infeasible problems).
+
+    :param accelerate: the compiled loop (default: with numba; the backup of the robust filter under a
+        current runs on ~10% of the steps, where numpy's per-call cost dominated training); ``False``: numpy
     """
     A = np.asarray(A, dtype=float)
     b = np.asarray(b, dtype=float)
     n, J = b.shape
+    kernel = _compiled_least_violation() if accelerate in (None, True) else None
+    if kernel is not None:
+        t_star, w_star = np.empty(n), np.empty((n, 2))
+        low2 = np.ascontiguousarray(np.broadcast_to(np.asarray(low, dtype=float), (2,)))
+        high2 = np.ascontiguousarray(np.broadcast_to(np.asarray(high, dtype=float), (2,)))
+        kernel(np.ascontiguousarray(A), np.ascontiguousarray(b), low2, high2, _triples(J + 4), t_star, w_star)
+        return t_star, w_star
     norm = np.linalg.norm(A, axis=2)
     keep = norm > _ZERO_ROW
     inv = np.where(keep, 1.0 / np.where(keep, norm, 1.0), 0.0)

@@ -148,3 +148,31 @@ def test_properties_on_arbitrary_problems(rows, command):
     if np.isfinite(ref).all():
         cost = lambda v: np.sum(WEIGHTS * (v - w_cmd[0]) ** 2)  # noqa: E731
         assert cost(w) <= cost(ref[0]) + 1e-8
+
+
+def test_compiled_least_violation_equals_the_numpy_reference():
+    """The backup's LP: the compiled loop (Cramer's rule) against the numpy path (LU), on the rows of the
+    robust filter at states with velocities (a fifth of them infeasible) and on arbitrary problems with zero
+    rows; they agree to the rounding of a 3x3 solve."""
+    from safety_filter import make_filter
+    from safety_filter.qp import _compiled_least_violation, least_violation
+    from viable_marine_env import ViableMarineVectorEnv
+    from viable_marine_env.viability import sample_viable_states
+
+    if _compiled_least_violation() is None:
+        pytest.skip("numba is not installed (or VIABLE_MARINE_JIT=0)")
+    rng = np.random.default_rng(0)
+    states = sample_viable_states(5000, 0, margin=0.0)
+    states[:, 3:] = rng.uniform([-0.3, -0.08, -0.6], [0.3, 0.08, 0.6], (5000, 3))
+    flt = make_filter("qp", ViableMarineVectorEnv(1, uncertainty="realistic"))
+    rows = flt.model.rows(states)
+    low, high = flt.model.command_low, flt.model.command_high
+    A = rng.normal(size=(3000, 7, 2))
+    b = rng.normal(size=(3000, 7))
+    A[::30, :3] = 0.0
+    for A_, b_ in ((rows.A, rows.b), (A, b)):
+        t1, w1 = least_violation(A_, b_, low, high, accelerate=True)
+        t0, w0 = least_violation(A_, b_, low, high, accelerate=False)
+        np.testing.assert_allclose(t1, t0, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(w1, w0, rtol=1e-12, atol=1e-12)
+    assert np.mean(least_violation(rows.A, rows.b, low, high)[0] > 0) > 0.05  # the problems include infeasible ones
