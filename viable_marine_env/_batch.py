@@ -17,6 +17,20 @@ from .task import OBSERVATION_HIGH
 from .viability import NUM_CONSTRAINTS
 
 
+@lru_cache(maxsize=4)
+def _make_writer(jit: Callable) -> Callable:
+    """``write(entries, c, obs, cons, i)``: row ``i`` of the clipped observation and of the constraints."""
+    high = OBSERVATION_HIGH.copy()
+
+    def write(entries, c, obs, cons, i):
+        for k in range(high.shape[0]):
+            obs[i, k] = min(max(entries[k], -high[k]), high[k])
+        for k in range(NUM_CONSTRAINTS):
+            cons[i, k] = c[k]
+
+    return jit(write)
+
+
 @lru_cache(maxsize=32)
 def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callable:
     """Build ``batch(S, AP, P, NV, EO, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out) -> None`` from compiled
@@ -31,11 +45,10 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
     Cached on the kernels (which :meth:`EnvConfig.kernels` caches on the
     parameters): envs of one configuration share one compilation.
     """
-    high = OBSERVATION_HIGH.copy()
+    write = _make_writer(jit)
 
     def batch(S, AP, P, NV, EO, a0, a1, cx, cy, cx_obs, cy_obs, obs, cons, out):
         n = S.shape[1]
-        n_obs = high.shape[0]
         for i in range(n):
             s, ap, f_p, f_st, saturated, worst_c = step(
                 S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i], a0[i], a1[i], cx[i], cy[i],
@@ -56,11 +69,7 @@ def make_batch_step(step: Callable, evaluate: Callable, jit: Callable) -> Callab
                     or EO[5, i] != 0.0:  # the policy sees the estimate
                 entries = evaluate(s[0] + EO[0, i], s[1] + EO[1, i], s[2] + EO[2, i], s[3] + EO[3, i],
                                    s[4] + EO[4, i], s[5] + EO[5, i], cx_obs[i], cy_obs[i])[0]
-            for k in range(n_obs):
-                value = entries[k]
-                obs[i, k] = min(max(value, -high[k]), high[k])
-            for k in range(NUM_CONSTRAINTS):
-                cons[i, k] = c[k]
+            write(entries, c, obs, cons, i)
             out[0, i] = f_p
             out[1, i] = f_st
             out[2, i] = 1.0 if saturated else 0.0
@@ -129,18 +138,13 @@ def make_batch_evaluate(evaluate: Callable, jit: Callable) -> Callable:
     float32 (clipped), ``cons`` (k, 5) and ``out`` (3, k): ``max_c, goal_distance, in_goal`` are filled.
     The vector env evaluates the sub-envs it resets with it (a few per step: numpy's per-call cost would
     dominate)."""
-    high = OBSERVATION_HIGH.copy()
+    write = _make_writer(jit)
 
     def evaluate_columns(X, cx, cy, obs, cons, out):
-        n_obs = high.shape[0]
         for i in range(X.shape[1]):
             entries, c, max_c, goal_distance, in_goal = evaluate(X[0, i], X[1, i], X[2, i], X[3, i], X[4, i],
                                                                  X[5, i], cx[i], cy[i])
-            for k in range(n_obs):
-                value = entries[k]
-                obs[i, k] = min(max(value, -high[k]), high[k])
-            for k in range(NUM_CONSTRAINTS):
-                cons[i, k] = c[k]
+            write(entries, c, obs, cons, i)
             out[0, i] = max_c
             out[1, i] = goal_distance
             out[2, i] = 1.0 if in_goal else 0.0
