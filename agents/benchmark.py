@@ -148,14 +148,21 @@ ROW_HOOKS = [_reachability_rows]
 
 def build_grid(out: Path, quick: bool = False, algos=("ppo", "sac", "ppo_lag"), seeds=(0, 1, 2),
                scenarios=("nominal", "current"), timesteps: dict | None = None,
-               episodes: int | None = None, algo_seeds: dict | None = None) -> tuple[list[TrainJob], list[EvalJob]]:
+               episodes: int | None = None, algo_seeds: dict | None = None,
+               algo_scenarios: dict | None = None) -> tuple[list[TrainJob], list[EvalJob]]:
     """The training and evaluation jobs of the grid (``quick``: PPO and PPO-Lagrangian, one seed, short
     trainings). ``algo_seeds`` overrides ``seeds`` per algorithm (e.g. ``{"sac": (0, 1, 2)}``: SAC's
-    trainings are 8x PPO's, see docs/benchmark.md)."""
+    trainings are 8x PPO's, see docs/benchmark.md); ``algo_scenarios`` restricts an algorithm to some of the
+    scenarios (e.g. ``{"sac": ("nominal",)}``)."""
+    for algo, names in (algo_scenarios or {}).items():
+        unknown = set(names) - set(scenarios)
+        if algo not in LEARNED or unknown:
+            raise ValueError(f"algo_scenarios={algo_scenarios!r} is not allowed: keys are algorithms of {sorted(LEARNED)}"
+                             f" and values scenarios of {tuple(scenarios)}")
     if episodes is not None and (isinstance(episodes, bool) or int(episodes) != episodes or episodes < 1):
         raise ValueError(f"episodes={episodes!r} is not allowed: episodes must be an integer >= 1 (None: the default)")
     if quick:
-        algos, seeds, scenarios, algo_seeds = ("ppo", "ppo_lag"), (0,), tuple(scenarios), {}
+        algos, seeds, scenarios, algo_seeds, algo_scenarios = ("ppo", "ppo_lag"), (0,), tuple(scenarios), {}, {}
         timesteps = {"ppo": 150_000, "ppo_lag": 150_000, **(timesteps or {})}
         episodes = 50 if episodes is None else episodes
     timesteps = {"ppo": 1_000_000, "ppo_lag": 1_000_000, "sac": 300_000, "td3": 300_000, **(timesteps or {})}
@@ -166,6 +173,8 @@ def build_grid(out: Path, quick: bool = False, algos=("ppo", "sac", "ppo_lag"), 
         for hook in ROW_HOOKS:
             evals += hook(scenario, episodes)
         for algo in algos:
+            if scenario not in (algo_scenarios or {}).get(algo, scenarios):
+                continue
             name, modes = LEARNED[algo]
             for seed in (algo_seeds or {}).get(algo, seeds):
                 runs = {}
@@ -566,7 +575,7 @@ DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 DEFAULT_ALGO_SEEDS = {"sac": (0, 1, 2)}  # SAC's runs are ~8x PPO's: 3 seeds keep the grid in ~2.5 h
 
 
-def _estimate_from(args, timesteps: dict, algo_seeds: dict) -> dict[str, Any]:
+def _estimate_from(args, timesteps: dict, algo_seeds: dict, algo_scenarios: dict) -> dict[str, Any]:
     """``--estimate``: the grid of the other arguments, timed from the runs and evaluations of earlier outputs."""
     runs = [run for results in args.estimate for run in sorted((results / "runs").glob("*"))]
     rates = measure_run_times(runs)
@@ -584,7 +593,7 @@ def _estimate_from(args, timesteps: dict, algo_seeds: dict) -> dict[str, Any]:
                 per_episode.append(row["eval_seconds"] / row["episodes"])
     trains, evals = build_grid(args.out, args.quick, algos=tuple(args.algos), seeds=tuple(args.seeds),
                                scenarios=tuple(args.scenarios), timesteps=timesteps, episodes=args.episodes,
-                               algo_seeds=algo_seeds)
+                               algo_seeds=algo_seeds, algo_scenarios=algo_scenarios)
     estimate = estimate_wall_time(trains, evals, args.workers, rates,
                                   float(np.max(per_episode)) if per_episode else 0.05)
     return {**estimate, "steps_per_second": {f"{a}/{f}": r for (a, f), r in sorted(rates.items())},
@@ -609,6 +618,8 @@ def main(argv=None) -> None:
                                                             DEFAULT_ALGO_SEEDS.items()],
                         help="per-algorithm seeds overriding --seeds, e.g. sac=0,1,2 (default); none: --algo-seeds")
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    parser.add_argument("--algo-scenarios", nargs="*", default=[],
+                        help="per-algorithm scenarios, a subset of --scenarios, e.g. sac=nominal,current")
     parser.add_argument("--timesteps", nargs="*", default=[], help="per algorithm, e.g. ppo=1000000 sac=300000")
     parser.add_argument("--episodes", type=_positive_int, default=None,
                         help="evaluation episodes per row and seed (>= 1)")
@@ -635,12 +646,20 @@ def main(argv=None) -> None:
         if algo not in ALGOS or not value:
             raise SystemExit(f"--algo-seeds entries are algo=s1,s2,... with algo one of {ALGOS}, got {item!r}")
         algo_seeds[algo] = tuple(int(v) for v in value.split(","))
+    algo_scenarios = {}
+    for item in args.algo_scenarios:
+        algo, _, value = item.partition("=")
+        if algo not in ALGOS or not value or not set(value.split(",")) <= set(args.scenarios):
+            raise SystemExit(f"--algo-scenarios entries are algo=scenario1,scenario2 with algo one of {ALGOS} and "
+                             f"scenarios of --scenarios {args.scenarios}, got {item!r}")
+        algo_scenarios[algo] = tuple(value.split(","))
     if args.estimate:
-        print(json.dumps(_estimate_from(args, timesteps, algo_seeds), indent=2))
+        print(json.dumps(_estimate_from(args, timesteps, algo_seeds, algo_scenarios), indent=2))
         return
     table = run_benchmark(args.out, args.quick, args.workers, args.ray, args.ray_address, command.strip(),
                           algos=tuple(args.algos), seeds=tuple(args.seeds), scenarios=tuple(args.scenarios),
-                          timesteps=timesteps, episodes=args.episodes, algo_seeds=algo_seeds)
+                          timesteps=timesteps, episodes=args.episodes, algo_seeds=algo_seeds,
+                          algo_scenarios=algo_scenarios)
     print((args.out / "table.md").read_text())
     del table
 

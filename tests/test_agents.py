@@ -183,3 +183,16 @@ def test_ppo_lagrangian_trains_from_the_cli_and_records_training_safety(tmp_path
     assert yaml.safe_load((out / "config.yaml").read_text())["training_safety"] == report
     results, summary = evaluate(str(out / "model.zip"), "qp", "nominal", episodes=2, seed=0)
     assert summary["violation_rate"] == 0.0 and summary["episode_cost"] == 0.0
+
+
+def test_benchmark_grid_restricts_an_algorithm_to_some_scenarios(tmp_path):
+    from agents.benchmark import build_grid
+
+    trains, evals = build_grid(tmp_path, algos=("ppo", "sac"), seeds=(0, 1), scenarios=("nominal", "current"),
+                               algo_seeds={"sac": (0,)}, algo_scenarios={"sac": ("nominal",)})
+    sac = [(job.scenario, job.seed) for job in trains if job.algo == "sac"]
+    assert sorted(sac) == [("nominal", 0), ("nominal", 0)]  # trained without and with the filter
+    assert {job.scenario for job in trains if job.algo == "ppo"} == {"nominal", "current"}
+    assert not [job for job in evals if job.scenario == "current" and "SAC" in job.label]
+    with pytest.raises(ValueError, match="algo_scenarios"):
+        build_grid(tmp_path, scenarios=("nominal",), algo_scenarios={"sac": ("current",)})
