@@ -43,8 +43,8 @@ from viable_marine_env.params import SensorParams, TaskParams
 from viable_marine_env.viability import viability_constraints
 
 from .model import ConstraintModel, MarineConstraintModel, Rows
-from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, OSQP_TIGHT, FilterStatus, _compiled_kernel,
-                 check_solver_options, least_violation, meets_rows, solve_batch, solve_qpsolvers)
+from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, OSQP_TIGHT, FilterStatus, _INFEASIBLE, _jit, _lv_one,
+                 _qp_one, _triples, check_solver_options, least_violation, meets_rows, solve_qpsolvers)
 
 __all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES", "FilterStatus"]
 
@@ -53,10 +53,9 @@ _BACKUP = FilterStatus.BACKUP
 _MARINE_STATE = "[x, y, psi, u_r, v_r, r]"
 _F64 = np.dtype(np.float64)
 _STATUS_SCALARS = tuple(STATUS_NAMES)  # numpy str scalars, as indexing the labels gives on the batch path
-_NO_REASON = np.full(1, "", dtype="<U15")[0]
 
 
-def _batch(state, command, state_dim: int | None = 6):
+def _batch(state, command, state_dim: int | None = 6, check_finite: bool = True):
     s = np.asarray(state, dtype=float)
     w = np.asarray(command, dtype=float)
     single = s.ndim == 1
@@ -67,7 +66,7 @@ def _batch(state, command, state_dim: int | None = 6):
     if state_dim is not None and s2.shape[1] != state_dim:  # a compiled row kernel would read past each row
         names = f" {_MARINE_STATE}" if state_dim == 6 else ""
         raise ValueError(f"state must have {state_dim} entries{names} per row, got shape {s.shape}")
-    if not np.isfinite(s2).all():
+    if check_finite and not np.isfinite(s2).all():  # else the compiled call checks it
         raise ValueError("state must be finite (the filter needs the true state)")
     return s2, w2, single
 
@@ -198,79 +197,89 @@ class QPSafetyFilter:
             fast = self._filter_one(state, command)  # None: a case the general path decides (and raises on)
             if fast is not None:
                 return fast
-        states, w_nom, single = _batch(state, command, self._state_dim)
-        invalid = ~np.isfinite(w_nom).all(axis=1)
-        w_ref = np.where(invalid[:, None], 0.0, w_nom) if invalid.any() else w_nom  # invalid: "stop"
         fused = self._fused_kernel()
-        if fused is not None:  # rows, solve and diagnostics in one compiled loop (the hot path of training)
-            out = _fused_call(fused, states, w_ref, self.weights, self.model.command_low, self.model.command_high,
-                              len(self.model.row_names))
-            rows, w, status = out.rows, out.w, out.status
-            if not (invalid.any() or (status == INFEASIBLE).any()):
-                info = {"u_nom": w_nom.copy(), "u_applied": w.copy(), "intervened": out.correction > 1e-12,
-                        "status": STATUS_NAMES[status], "backup": np.zeros(len(w), dtype=bool),
-                        "invalid_command": invalid, "active_rows": out.active, "constraints": rows.values,
-                        "barrier": rows.barrier, "margins": out.margins, "correction": out.correction,
-                        "violation": np.zeros(len(w)), "backup_reason": np.full(len(w), "", dtype="<U15")}
-                return _unbatch(w, info, single)
-        elif self.solver == "exact":
-            rows = self.model.rows(states)
-            sol = solve_batch(rows.A, rows.b, w_ref, self.weights, self.model.command_low, self.model.command_high)
-            w, status = sol.w, sol.status.astype(np.int8)
+        states, w_nom, single = _batch(state, command, self._state_dim, check_finite=fused is None)
+        n, J = len(states), len(self.model.row_names)
+        out = _Outputs.empty(n, J)
+        relaxed = self.backup == "relaxed"
+        if fused is not None:  # rows, solve, backup and diagnostics in one compiled call (the hot path of training)
+            rows = out.rows
+            if fused(np.ascontiguousarray(states), np.ascontiguousarray(w_nom), self._par, relaxed, self._triples,
+                     *out) < 0:
+                raise ValueError("state must be finite (the filter needs the true state)")
         else:
             rows = self.model.rows(states)
-            low, high = self.model.command_low, self.model.command_high
-            w = solve_qpsolvers(rows.A, rows.b, w_ref, self.weights, low, high, self.solver, **self.solver_options)
-            answered = meets_rows(rows.A, rows.b, w, low, high)  # a backend's answer is checked, never trusted
-            w = np.where(answered[:, None], np.clip(w, low, high), np.nan)
-            status = np.where(answered, ACTIVE, INFEASIBLE).astype(np.int8)
-            kept = status == ACTIVE
-            status[kept & np.all(np.abs(w - w_ref) <= 1e-9 * (1 + np.abs(w_ref)), axis=1)] = INACTIVE
-        failed = (status == INFEASIBLE) | ~np.isfinite(w).all(axis=1)
-        violation = np.zeros(len(w))
-        if failed.any():
-            w[failed], violation[failed] = self._backup(states[failed], rows, failed, w_ref[failed])
-        status = np.where(failed | invalid, _BACKUP, status)
-        info = self._info(w_nom, w, status, invalid, rows, violation)
-        info["backup_reason"] = np.where(invalid, "invalid_command", np.where(
-            ~failed, "", np.where(violation > FEAS_TOL, "infeasible", "solver")))
-        return _unbatch(w, info, single)
+            A, b = np.ascontiguousarray(rows.A, dtype=float), np.ascontiguousarray(rows.b, dtype=float)
+            solve = self.solver == "exact"
+            if not solve:  # a qpsolvers backend: its answer is checked, never trusted; the rest is compiled
+                low, high = self.model.command_low, self.model.command_high
+                w_ref = np.where(np.isfinite(w_nom).all(axis=1)[:, None], w_nom, 0.0)  # invalid: "stop"
+                w = solve_qpsolvers(A, b, w_ref, self.weights, low, high, self.solver, **self.solver_options)
+                answered = meets_rows(A, b, w, low, high)
+                out.w[:] = np.where(answered[:, None], np.clip(w, low, high), np.nan)
+                out.status[:] = np.where(answered, ACTIVE, INFEASIBLE)
+                out.status[answered & np.all(np.abs(out.w - w_ref) <= 1e-9 * (1 + np.abs(w_ref)), axis=1)] = INACTIVE
+            _decide_loop(A, b, np.ascontiguousarray(w_nom), self._par, FEAS_TOL, solve, relaxed, self._triples,
+                         out.w, out.status, out.invalid, out.backup, out.reason, out.violation)
+            _diagnose_loop(A, b, w_nom, self._par, out.w, out.invalid, out.backup, out.u_nom, out.u_applied,
+                           out.margins, out.active, out.correction, out.intervened)
+            out.values[:], out.barrier[:] = rows.values, rows.barrier
+        if not relaxed and out.backup.any():  # the paper's viable law where the rows fail (numpy, rare)
+            failed = out.backup & ((out.reason != _REASON_INVALID) | ~np.isfinite(out.w).all(axis=1))
+            if failed.any():
+                sub = Rows(rows.A[failed], rows.b[failed], rows.values[failed], rows.barrier[failed])
+                out.w[failed] = self.model.backup_command(states[failed], sub)
+                _diagnose_loop(np.ascontiguousarray(rows.A, dtype=float), np.ascontiguousarray(rows.b, dtype=float),
+                               np.ascontiguousarray(w_nom), self._par, out.w, out.invalid, out.backup, out.u_nom,
+                               out.u_applied, out.margins, out.active, out.correction, out.intervened)
+        info = {"u_nom": out.u_nom, "u_applied": out.u_applied, "intervened": out.intervened,
+                "status": STATUS_NAMES[out.status], "backup": out.backup, "invalid_command": out.invalid,
+                "active_rows": out.active, "constraints": out.values, "barrier": out.barrier, "margins": out.margins,
+                "correction": out.correction, "violation": out.violation, "backup_reason": REASON_NAMES[out.reason]}
+        return _unbatch(out.w, info, single)
+
+    @property
+    def _par(self) -> np.ndarray:
+        """``(3, 2)``: weights, command_low, command_high (the compiled loops' shared parameters)."""
+        if "_par_array" not in self.__dict__:
+            par = np.stack([self.weights, self.model.command_low, self.model.command_high]).astype(float)
+            par.flags.writeable = False
+            self.__dict__["_par_array"] = par
+        return self.__dict__["_par_array"]
+
+    @property
+    def _triples(self) -> np.ndarray:
+        return _triples(len(self.model.row_names) + 4)
 
     def _filter_one(self, state: np.ndarray, command: np.ndarray):
-        """One float64 state ``(6,)`` and command ``(2,)``: the fused loop of :func:`_make_single` (the same
-        kernels on the same numbers as the batch path, so the same bits), with the diagnostics built from a
-        fresh copy of its output buffer (never a view a later call overwrites). None where the general path
-        must decide: no compiled kernel, a non-finite state or command, or an infeasible problem."""
+        """One float64 state ``(6,)`` and command ``(2,)``: the compiled call of :func:`_make_single` (the same
+        per-state kernels as the batch path, so the same bits), writing into fresh arrays (never a view a later
+        call overwrites). None where the general path must decide: no compiled kernel, a non-finite state."""
         if "_single" not in self.__dict__:  # looked up once: the model's parameters are fixed
             fused = self._fused_kernel()
-            J = len(self.model.row_names)
-            self._single = None if fused is None else _make_single(self.model.compiled_rows(), _compiled_kernel())
-            self._single_par = np.stack([self.weights, self.model.command_low, self.model.command_high]).astype(float)
-            self._single_f, self._single_b = np.empty(6 + 3 * J + 1), np.empty(J, dtype=np.bool_)
+            self._single = None if fused is None else _make_single(self.model.compiled_rows())
         if self._single is None:
             self._single_ok = False
             return None
-        status = self._single(state, command, self._single_par, self._single_f, self._single_b)
-        if status < 0 or status == INFEASIBLE:
+        J = len(self.model.row_names)
+        f, flags = np.empty(8 + 3 * J), np.empty(J + 3, dtype=np.bool_)
+        code = self._single(state, command, self._par, self.backup == "relaxed", self._triples, f, flags)
+        if code < 0:
             return None
-        f, active = self._single_f.copy(), self._single_b.copy()
-        J = len(active)
-        correction = f[6 + 3 * J]
-        info = {"u_nom": f[4:6], "u_applied": f[2:4], "intervened": correction > 1e-12,
-                "status": _STATUS_SCALARS[status], "backup": np.False_, "invalid_command": np.False_,
-                "active_rows": active, "constraints": f[6:6 + J], "barrier": f[6 + J:6 + 2 * J],
-                "margins": f[6 + 2 * J:6 + 3 * J], "correction": correction, "violation": np.float64(0.0),
-                "backup_reason": _NO_REASON}
+        status, reason = code & 3, code >> 2
+        info = {"u_nom": f[4:6], "u_applied": f[2:4], "intervened": flags[J + 2], "status": _STATUS_SCALARS[status],
+                "backup": flags[J + 1], "invalid_command": flags[J], "active_rows": flags[:J],
+                "constraints": f[6:6 + J], "barrier": f[6 + J:6 + 2 * J], "margins": f[6 + 2 * J:6 + 3 * J],
+                "correction": f[6 + 3 * J], "violation": f[7 + 3 * J], "backup_reason": _REASON_SCALARS[reason]}
         return f[0:2], info
 
     def _fused_kernel(self):
-        """The compiled rows + exact solve + diagnostics loop, when the model has compiled rows and numba is
-        installed (else None: the same steps run one by one)."""
+        """The compiled rows + exact solve + backup + diagnostics call, when the model has compiled rows (else
+        None: the model's rows, then the same compiled decision and diagnostics loops)."""
         if "_fused" not in self.__dict__:  # looked up once: the model's parameters are fixed
             rows_kernel = self.model.compiled_rows() if hasattr(self.model, "compiled_rows") else None
-            solve_kernel = _compiled_kernel()
-            usable = self.solver == "exact" and rows_kernel is not None and solve_kernel is not None
-            self._fused = _make_fused(rows_kernel, solve_kernel) if usable else None
+            usable = self.solver == "exact" and rows_kernel is not None
+            self._fused = _make_fused(rows_kernel) if usable else None
         return self._fused
 
     def feasibility(self, states) -> np.ndarray:
@@ -287,129 +296,208 @@ class QPSafetyFilter:
         t_star, _ = least_violation(rows.A, rows.b, self.model.command_low, self.model.command_high)
         return np.maximum(t_star, 0.0)
 
-    def _backup(self, states, rows, mask, w_ref):
-        sub_A, sub_b = rows.A[mask], rows.b[mask]
-        low, high = self.model.command_low, self.model.command_high
-        t_star, w_star = least_violation(sub_A, sub_b, low, high)
-        if self.backup == "viable_law":
-            sub = Rows(sub_A, sub_b, rows.values[mask], rows.barrier[mask])
-            return self.model.backup_command(states, sub), np.maximum(t_star, 0.0)
-        # the relaxed QP: every row loosened by the least violation (feasible by construction)
-        norm = np.linalg.norm(sub_A, axis=2)
-        relaxed = solve_batch(sub_A, sub_b + (np.maximum(t_star, 0.0)[:, None] + 1e-9) * norm, w_ref,
-                              self.weights, low, high)
-        w = np.where((relaxed.status == INFEASIBLE)[:, None] | ~np.isfinite(relaxed.w), w_star, relaxed.w)
-        return w, np.maximum(t_star, 0.0)
 
-    def _info(self, w_nom, w, status, invalid, rows, violation) -> dict[str, Any]:
-        # two command entries: written out, cheaper than einsum/norm on the small batches of training
-        d_u, d_r = w[:, 0] - w_nom[:, 0], w[:, 1] - w_nom[:, 1]
-        correction = np.sqrt(self.weights[0] * d_u * d_u + self.weights[1] * d_r * d_r)
-        if invalid.any():
-            correction[invalid] = 0.0
-        A_u, A_r = rows.A[..., 0], rows.A[..., 1]
-        margins = rows.b - (A_u * w[:, :1] + A_r * w[:, 1:])
-        row_norm = np.hypot(A_u, A_r)
-        return {
-            "u_nom": w_nom.copy(),
-            "u_applied": w.copy(),
-            "intervened": invalid | (status == _BACKUP) | (correction > 1e-12),
-            "status": STATUS_NAMES[status],
-            "backup": status == _BACKUP,
-            "invalid_command": invalid,
-            "active_rows": margins <= 1e-8 * (1.0 + row_norm),
-            "constraints": rows.values,
-            "barrier": rows.barrier,
-            "margins": margins,
-            "correction": correction,
-            "violation": violation,
-        }
+class _Outputs(NamedTuple):
+    """The arrays the compiled loops fill, in the order of the fused kernel's arguments (fresh per call: the
+    diagnostics are returned without a copy)."""
 
-
-class _FusedResult(NamedTuple):
-    rows: Rows
+    A: np.ndarray
+    b: np.ndarray
+    values: np.ndarray
+    barrier: np.ndarray
     w: np.ndarray
     status: np.ndarray
+    invalid: np.ndarray
+    backup: np.ndarray
+    reason: np.ndarray
+    violation: np.ndarray
+    u_nom: np.ndarray
+    u_applied: np.ndarray
     margins: np.ndarray
     active: np.ndarray
     correction: np.ndarray
+    intervened: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, J: int) -> "_Outputs":
+        e = np.empty
+        return cls(e((n, J, 2)), e((n, J)), e((n, J)), e((n, J)), e((n, 2)), e(n, np.int8), e(n, np.bool_),
+                   e(n, np.bool_), e(n, np.int8), e(n), e((n, 2)), e((n, 2)), e((n, J)), e((n, J), np.bool_), e(n),
+                   e(n, np.bool_))
+
+    @property
+    def rows(self) -> Rows:
+        return Rows(self.A, self.b, self.values, self.barrier)
+
+
+#: ``info["backup_reason"]`` by code: the order of the compiled loop's ``reason``
+REASON_NAMES = np.array(["", "infeasible", "solver", "invalid_command"])
+_REASON_INFEASIBLE, _REASON_SOLVER, _REASON_INVALID = 1, 2, 3
+_REASON_SCALARS = tuple(REASON_NAMES)  # numpy str scalars, as indexing the labels gives on the batch path
+_BACKUP_CODE, _INFEASIBLE_CODE = int(FilterStatus.BACKUP), int(INFEASIBLE)
+
+
+@_jit
+def _scratch(m):  # pragma: no cover - compiled by numba
+    """The scratch arrays of :func:`_decide_one` for ``m`` rows (box included), carved from two allocations."""
+    f = np.empty(11 * m + 6)
+    k = np.empty(2 * m, dtype=np.bool_)
+    J = m - 4
+    return (f[0:2 * m].reshape((m, 2)), f[2 * m:3 * m], f[3 * m:4 * m], f[4 * m:5 * m], f[5 * m:6 * m],
+            f[6 * m:9 * m].reshape((m, 3)), f[9 * m:10 * m], f[10 * m:10 * m + J], f[11 * m:11 * m + 2],
+            f[11 * m + 2:11 * m + 4], k[0:m], k[m:2 * m])
+
+
+@_jit
+def _decide_one(A, b, c0, c1, par, tol, solve, relaxed, st_in, triples, Az, bz, inv, viol, mult, P, q, b_rel,
+                w_rel, w_star, act, usable, w):  # pragma: no cover - compiled by numba
+    """The filter's decision for one problem: rows ``A`` (J, 2), ``b`` (J,), command ``(c0, c1)`` (NaN/inf:
+    invalid, filtered as "stop"). ``solve``: the exact QP (else ``st_in`` and ``w`` hold a backend's checked
+    answer); where it has no answer, the least-violation LP and, with ``relaxed``, the QP with every row
+    loosened by that violation (feasible by construction; its answer, else the LP's ``w*``), otherwise ``w``
+    is left NaN for the caller's backup law. Writes ``w`` (2,); returns ``(status, reason, violation, invalid)``."""
+    J = b.shape[0]
+    s0, s1 = np.sqrt(par[0, 0]), np.sqrt(par[0, 1])
+    lo0, lo1, hi0, hi1 = par[1, 0], par[1, 1], par[2, 0], par[2, 1]
+    invalid = not (np.isfinite(c0) and np.isfinite(c1))
+    if invalid:
+        c0 = c1 = 0.0
+    if solve:
+        status = _qp_one(A, b, c0, c1, s0, s1, lo0, lo1, hi0, hi1, tol, Az, bz, inv, viol, w, act, mult)
+    else:
+        status = st_in
+    failed = status == _INFEASIBLE_CODE or not (np.isfinite(w[0]) and np.isfinite(w[1]))
+    violation = 0.0
+    if failed:
+        violation = max(_lv_one(A, b, lo0, lo1, hi0, hi1, triples, P, q, usable, w_star), 0.0)
+        w[0] = w[1] = np.nan
+        if relaxed:
+            for j in range(J):
+                b_rel[j] = b[j] + (violation + 1e-9) * np.sqrt(A[j, 0] * A[j, 0] + A[j, 1] * A[j, 1])
+            relaxed_status = _qp_one(A, b_rel, c0, c1, s0, s1, lo0, lo1, hi0, hi1, tol, Az, bz, inv, viol, w_rel,
+                                     act, mult)
+            if relaxed_status == _INFEASIBLE_CODE or not (np.isfinite(w_rel[0]) and np.isfinite(w_rel[1])):
+                w[0], w[1] = w_star[0], w_star[1]
+            else:
+                w[0], w[1] = w_rel[0], w_rel[1]
+    if invalid:
+        reason = _REASON_INVALID
+    elif not failed:
+        reason = 0
+    elif violation > tol:
+        reason = _REASON_INFEASIBLE
+    else:
+        reason = _REASON_SOLVER
+    if failed or invalid:
+        status = _BACKUP_CODE
+    return status, reason, violation, invalid
+
+
+@_jit
+def _diagnose_one(A, b, c0, c1, par, w0, w1, invalid, backup, margins, active):  # pragma: no cover - numba
+    """The diagnostics of one applied command ``(w0, w1)``: writes the row slacks ``b - A w`` and the active rows
+    (``margins`` <= 1e-8 (1 + ||A_j||)); returns ``(correction, intervened)`` (the correction of an invalid
+    command is 0)."""
+    d_u, d_r = w0 - c0, w1 - c1
+    correction = 0.0 if invalid else np.sqrt(par[0, 0] * d_u * d_u + par[0, 1] * d_r * d_r)
+    for j in range(b.shape[0]):
+        a_u, a_r = A[j, 0], A[j, 1]
+        margins[j] = b[j] - (a_u * w0 + a_r * w1)
+        active[j] = margins[j] <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
+    return correction, invalid or backup or correction > 1e-12
+
+
+@_jit
+def _decide_loop(A, b, w_nom, par, tol, solve, relaxed, triples, w, status, invalid, backup, reason,
+                 violation):  # pragma: no cover - compiled by numba
+    """:func:`_decide_one` over a batch."""
+    Az, bz, inv, viol, mult, P, q, b_rel, w_rel, w_star, act, usable = _scratch(b.shape[1] + 4)
+    for i in range(b.shape[0]):
+        st, reason[i], violation[i], invalid[i] = _decide_one(
+            A[i], b[i], w_nom[i, 0], w_nom[i, 1], par, tol, solve, relaxed, status[i], triples, Az, bz, inv, viol,
+            mult, P, q, b_rel, w_rel, w_star, act, usable, w[i])
+        status[i] = st
+        backup[i] = st == _BACKUP_CODE
+
+
+@_jit
+def _diagnose_loop(A, b, w_nom, par, w, invalid, backup, u_nom, u_applied, margins, active, correction,
+                   intervened):  # pragma: no cover - compiled by numba
+    """:func:`_diagnose_one` over a batch, with the copies ``u_nom`` and ``u_applied``."""
+    for i in range(b.shape[0]):
+        correction[i], intervened[i] = _diagnose_one(A[i], b[i], w_nom[i, 0], w_nom[i, 1], par, w[i, 0], w[i, 1],
+                                                     invalid[i], backup[i], margins[i], active[i])
+        u_nom[i, 0], u_nom[i, 1] = w_nom[i, 0], w_nom[i, 1]
+        u_applied[i, 0], u_applied[i, 1] = w[i, 0], w[i, 1]
 
 
 @lru_cache(maxsize=32)
-def _make_fused(rows_kernel, solve_kernel):
-    """One compiled call: the model's rows, the exact solve (:func:`~safety_filter.qp.solve_batch`'s loop),
-    then the row slacks, the active rows and the correction, as :meth:`QPSafetyFilter._info` computes them."""
+def _make_fused(rows_kernel):
+    """One compiled call: the model's rows, then :func:`_decide_loop` and :func:`_diagnose_loop`; returns -1
+    (and decides nothing) if a state is not finite."""
     import numba
 
-    def fused(S, w_cmd, weights, low, high, tol, A, b, values, barrier, w, status, active_all, mult, margins,
-              active, correction):
+    tol = FEAS_TOL
+
+    def fused(S, w_nom, par, relaxed, triples, A, b, values, barrier, w, status, invalid, backup, reason, violation,
+              u_nom, u_applied, margins, active, correction, intervened):
+        for i in range(S.shape[0]):
+            for k in range(S.shape[1]):
+                if not np.isfinite(S[i, k]):
+                    return -1
         rows_kernel(S, A, b, values, barrier)
-        solve_kernel(A, b, w_cmd, weights, low, high, tol, w, status, active_all, mult)
-        n, J = b.shape
-        for i in range(n):
-            d_u, d_r = w[i, 0] - w_cmd[i, 0], w[i, 1] - w_cmd[i, 1]
-            correction[i] = np.sqrt(weights[0] * d_u * d_u + weights[1] * d_r * d_r)
-            for j in range(J):
-                a_u, a_r = A[i, j, 0], A[i, j, 1]
-                margins[i, j] = b[i, j] - (a_u * w[i, 0] + a_r * w[i, 1])
-                active[i, j] = margins[i, j] <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
+        _decide_loop(A, b, w_nom, par, tol, True, relaxed, triples, w, status, invalid, backup, reason, violation)
+        _diagnose_loop(A, b, w_nom, par, w, invalid, backup, u_nom, u_applied, margins, active, correction,
+                       intervened)
+        return 0
 
     return numba.njit(fused)
 
 
 @lru_cache(maxsize=32)
-def _make_single(rows_kernel, solve_kernel):
-    """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,), with its scratch arrays made inside
-    (five arguments instead of seventeen: the call's overhead is most of a single filter call). Same kernels,
-    same argument types (so the same compiled code and bits) as the batch path.
+def _make_single(rows_kernel):
+    """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,), its scratch made inside (seven
+    arguments instead of twenty-one: the call's overhead is most of a single filter call). The same per-state
+    kernels on the same numbers as the batch path, so the same bits.
 
-    ``par`` (3, 2): weights, command_low, command_high. Writes ``f``: ``w, w, c, values, barrier, margins,
-    correction`` and ``act``: the active rows; returns the solve's status, or -1 for a non-finite state or
-    command (the caller's general path raises or runs the backup).
+    Writes ``f``: ``w, w, c, values, barrier, margins, correction, violation`` and ``flags``: the active rows,
+    invalid, backup, intervened; returns ``status + 4 reason``, or -1 for a non-finite state (the general
+    path raises) or, with the viable-law backup, a failed solve (the general path runs that law).
     """
     import numba
 
     tol = FEAS_TOL
 
-    def single(s, c, par, f, act):
+    def single(s, c, par, relaxed, triples, f, flags):
         for k in range(6):
             if not np.isfinite(s[k]):
                 return -1
-        if not (np.isfinite(c[0]) and np.isfinite(c[1])):
-            return -1
-        J = act.shape[0]
-        S, w_cmd = np.empty((1, 6)), np.empty((1, 2))
+        J = flags.shape[0] - 3
+        S = np.empty((1, 6))
         for k in range(6):
             S[0, k] = s[k]
-        w_cmd[0, 0], w_cmd[0, 1] = c[0], c[1]
-        A, b, values, barrier = np.empty((1, J, 2)), np.empty((1, J)), np.empty((1, J)), np.empty((1, J))
-        w, status = np.empty((1, 2)), np.empty(1, dtype=np.int8)
-        active_all, mult = np.empty((1, J + 4), dtype=np.bool_), np.empty((1, J + 4))
+        rows = np.empty(5 * J)
+        A, b = rows[0:2 * J].reshape((1, J, 2)), rows[2 * J:3 * J].reshape((1, J))
+        values, barrier = rows[3 * J:4 * J].reshape((1, J)), rows[4 * J:5 * J].reshape((1, J))
         rows_kernel(S, A, b, values, barrier)
-        solve_kernel(A, b, w_cmd, par[0], par[1], par[2], tol, w, status, active_all, mult)
-        weights = par[0]
-        d_u, d_r = w[0, 0] - w_cmd[0, 0], w[0, 1] - w_cmd[0, 1]
-        f[0], f[1], f[2], f[3], f[4], f[5] = w[0, 0], w[0, 1], w[0, 0], w[0, 1], c[0], c[1]
-        f[6 + 3 * J] = np.sqrt(weights[0] * d_u * d_u + weights[1] * d_r * d_r)
+        Az, bz, inv, viol, mult, P, q, b_rel, w_rel, w_star, act, usable = _scratch(J + 4)
+        w = f[0:2]
+        status, reason, violation, invalid = _decide_one(A[0], b[0], c[0], c[1], par, tol, True, relaxed, 0, triples,
+                                                         Az, bz, inv, viol, mult, P, q, b_rel, w_rel, w_star, act,
+                                                         usable, w)
+        if not (np.isfinite(w[0]) and np.isfinite(w[1])):  # the viable-law backup: the general path runs it
+            return -1
+        backup = status == _BACKUP_CODE
+        correction, intervened = _diagnose_one(A[0], b[0], c[0], c[1], par, w[0], w[1], invalid, backup,
+                                               f[6 + 2 * J:6 + 3 * J], flags[0:J])
+        f[2], f[3], f[4], f[5] = w[0], w[1], c[0], c[1]
         for j in range(J):
-            a_u, a_r = A[0, j, 0], A[0, j, 1]
-            margin = b[0, j] - (a_u * w[0, 0] + a_r * w[0, 1])
-            f[6 + j], f[6 + J + j], f[6 + 2 * J + j] = values[0, j], barrier[0, j], margin
-            act[j] = margin <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
-        return status[0]
+            f[6 + j], f[6 + J + j] = values[0, j], barrier[0, j]
+        f[6 + 3 * J], f[7 + 3 * J] = correction, violation
+        flags[J], flags[J + 1], flags[J + 2] = invalid, backup, intervened
+        return status + 4 * reason
 
     return numba.njit(single)
-
-
-def _fused_call(fused, states, w_cmd, weights, low, high, J: int) -> _FusedResult:
-    n = len(states)
-    A, b, values, barrier = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
-    w, status = np.empty((n, 2)), np.empty(n, dtype=np.int8)
-    active_all, mult = np.empty((n, J + 4), dtype=np.bool_), np.empty((n, J + 4))
-    margins, active, correction = np.empty((n, J)), np.empty((n, J), dtype=np.bool_), np.empty(n)
-    fused(np.ascontiguousarray(states), np.ascontiguousarray(w_cmd), weights, low, high, FEAS_TOL, A, b, values,
-          barrier, w, status, active_all, mult, margins, active, correction)
-    return _FusedResult(Rows(A, b, values, barrier), w, status, margins, active, correction)
 
 
 def default_sampled_data_margin(dt: float) -> tuple[float, float]:

@@ -11,6 +11,8 @@ from safety_filter.model import MarineConstraintModel
 from safety_filter.qp import ACTIVE, INACTIVE, INFEASIBLE, least_violation, solve_batch, solve_qpsolvers
 from viable_marine_env.viability import sample_viable_states
 
+from . import reference_filter as reference
+
 WEIGHTS = 1.0 / np.array([0.3, 0.6]) ** 2
 OSQP_TIGHT = dict(eps_abs=1e-10, eps_rel=1e-10, polish=True, max_iter=100_000, verbose=False)
 
@@ -72,10 +74,11 @@ def test_closed_form_matches_daqp_and_tight_osqp(problems, solver, options):
     np.testing.assert_allclose(sol.w[sel][ok], ref[ok], rtol=0, atol=1e-8)
 
 
-def test_numpy_and_compiled_paths_agree(problems):
+def test_compiled_solve_equals_the_numpy_reference(problems):
+    """The compiled enumeration against the vectorised numpy stages of tests/reference_filter.py."""
     A, b, w, sol = problems
     sel = slice(0, 20000)
-    ref = solve_batch(A[sel], b[sel], w[sel], WEIGHTS, LOW, HIGH, accelerate=False)
+    ref = reference.solve_batch(A[sel], b[sel], w[sel], WEIGHTS, LOW, HIGH)
     np.testing.assert_array_equal(ref.status, sol.status[sel])
     np.testing.assert_allclose(ref.w, sol.w[sel], rtol=0, atol=1e-12, equal_nan=True)
     np.testing.assert_array_equal(ref.active, sol.active[sel])
@@ -155,12 +158,9 @@ def test_compiled_least_violation_equals_the_numpy_reference():
     robust filter at states with velocities (a fifth of them infeasible) and on arbitrary problems with zero
     rows; they agree to the rounding of a 3x3 solve."""
     from safety_filter import make_filter
-    from safety_filter.qp import _compiled_least_violation, least_violation
     from viable_marine_env import ViableMarineVectorEnv
     from viable_marine_env.viability import sample_viable_states
 
-    if _compiled_least_violation() is None:
-        pytest.skip("numba is not installed (or VIABLE_MARINE_JIT=0)")
     rng = np.random.default_rng(0)
     states = sample_viable_states(5000, 0, margin=0.0)
     states[:, 3:] = rng.uniform([-0.3, -0.08, -0.6], [0.3, 0.08, 0.6], (5000, 3))
@@ -171,8 +171,23 @@ def test_compiled_least_violation_equals_the_numpy_reference():
     b = rng.normal(size=(3000, 7))
     A[::30, :3] = 0.0
     for A_, b_ in ((rows.A, rows.b), (A, b)):
-        t1, w1 = least_violation(A_, b_, low, high, accelerate=True)
-        t0, w0 = least_violation(A_, b_, low, high, accelerate=False)
+        t1, w1 = least_violation(A_, b_, low, high)
+        t0, w0 = reference.least_violation(A_, b_, low, high)
         np.testing.assert_allclose(t1, t0, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(w1, w0, rtol=1e-12, atol=1e-12)
     assert np.mean(least_violation(rows.A, rows.b, low, high)[0] > 0) > 0.05  # the problems include infeasible ones
+
+
+def test_per_problem_weights_and_bounds_equal_one_call_per_problem():
+    """``weights``, ``low``, ``high`` of shape (N, 2): each problem solved with its own, as if alone."""
+    A, b, w = real_problems(500, seed=4)
+    rng = np.random.default_rng(4)
+    weights = rng.uniform(0.5, 20.0, (500, 2))
+    high = rng.uniform(0.1, 0.6, (500, 2))
+    sol = solve_batch(A, b, w, weights, -high, high)
+    ref = reference.solve_batch(A, b, w, weights, -high, high)
+    np.testing.assert_array_equal(sol.status, ref.status)
+    np.testing.assert_allclose(sol.w, ref.w, rtol=0, atol=1e-12, equal_nan=True)
+    for i in range(0, 500, 50):
+        one = solve_batch(A[i:i + 1], b[i:i + 1], w[i:i + 1], weights[i], -high[i], high[i])
+        np.testing.assert_array_equal(one.w[0], sol.w[i])

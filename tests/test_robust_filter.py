@@ -141,3 +141,37 @@ def test_the_nominal_filter_leaves_k_under_the_same_errors():
                  "measurement_error": REALISTIC_MEASUREMENT_ERROR}
     row = run_cell("adversarial", "qp-nominal", 200, simulated, DECLARED, seed=21)
     assert row["violating_episodes"] > 0
+
+
+@pytest.mark.parametrize("env_kwargs", [{"uncertainty": "realistic"}, {"current": "random"}, {}])
+def test_compiled_filter_equals_the_numpy_reference_with_its_backup(env_kwargs):
+    """The library's one compiled call (rows, exact QP, least-violation LP and relaxed QP, diagnostics) against
+    the numpy reference of tests/reference_filter.py on the same rows: 6000 states in and around K with
+    velocities, commands in and out of the box, invalid ones; under "realistic" a share of the estimates leave
+    no command (the backup). Statuses, reasons and flags equal; numbers to the rounding of the 3x3 solves."""
+    from .reference_filter import filter_decision
+
+    flt = QPSafetyFilter.from_env(ViableMarineVectorEnv(1, **env_kwargs))
+    rng = np.random.default_rng(7)
+    states, commands = _states(6000, seed=7)
+    states[:, :3] += rng.normal(0.0, 0.02, (6000, 3))  # some estimates just outside K
+    commands *= 1.3
+    commands[::97] = [np.nan, 0.1]
+    commands[5::131] = [0.0, np.inf]
+    w, info = flt.filter(states, commands)
+    w_ref, info_ref = filter_decision(flt.model.rows(states), commands, flt.weights, flt.model.command_low,
+                                      flt.model.command_high)
+    assert info.keys() == info_ref.keys()
+    for key in ("status", "backup", "invalid_command", "backup_reason", "intervened", "constraints", "barrier"):
+        np.testing.assert_array_equal(info[key], info_ref[key], err_msg=key)
+    np.testing.assert_allclose(w, w_ref, rtol=0, atol=1e-9)
+    for key in ("u_nom", "u_applied", "margins", "correction", "violation"):
+        np.testing.assert_allclose(info[key], info_ref[key], rtol=0, atol=1e-9, equal_nan=True, err_msg=key)
+    # an active row is one with slack <= 1e-8 (1 + ||A_j||): both agree away from that threshold
+    near = np.abs(info["margins"]) < 1e-6
+    np.testing.assert_array_equal(info["active_rows"][~near], info_ref["active_rows"][~near])
+    if env_kwargs:
+        assert (info["backup_reason"] == "infeasible").sum() > 20 and info["invalid_command"].sum() > 50
+    assert np.all(info["margins"][~info["backup"]] >= -1e-8)  # zero violation wherever a command meets the rows
+    assert np.all(np.abs(w) <= flt.model.command_high + 1e-12) and np.isfinite(w).all()
+    assert np.all(info["backup"][info["violation"] > 0])  # a violation only where the backup decided
