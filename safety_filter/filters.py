@@ -43,8 +43,9 @@ from viable_marine_env.params import SensorParams, TaskParams
 from viable_marine_env.viability import viability_constraints
 
 from .model import ConstraintModel, MarineConstraintModel, Rows
-from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, OSQP_TIGHT, FilterStatus, _INFEASIBLE, _jit, _lv_one,
-                 _qp_one, _triples, check_solver_options, least_violation, meets_rows, solve_qpsolvers)
+from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, MODE_CHECKED, MODE_DIAGNOSE, MODE_FILTER, OSQP_TIGHT,
+                 _NONE_B, _NONE_F, FilterStatus, _triples, check_solver_options, decide, least_violation, meets_rows,
+                 pack_parameters, solve_qpsolvers)
 
 __all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES", "FilterStatus"]
 
@@ -219,19 +220,16 @@ class QPSafetyFilter:
                 out.w[:] = np.where(answered[:, None], np.clip(w, low, high), np.nan)
                 out.status[:] = np.where(answered, ACTIVE, INFEASIBLE)
                 out.status[answered & np.all(np.abs(out.w - w_ref) <= 1e-9 * (1 + np.abs(w_ref)), axis=1)] = INACTIVE
-            _decide_loop(A, b, np.ascontiguousarray(w_nom), self._par, FEAS_TOL, solve, relaxed, self._triples,
-                         out.w, out.status, out.invalid, out.backup, out.reason, out.violation)
-            _diagnose_loop(A, b, w_nom, self._par, out.w, out.invalid, out.backup, out.u_nom, out.u_applied,
-                           out.margins, out.active, out.correction, out.intervened)
+            _decide_into(out, A, b, np.ascontiguousarray(w_nom), self._par, MODE_FILTER if solve else MODE_CHECKED,
+                         relaxed, self._triples)
             out.values[:], out.barrier[:] = rows.values, rows.barrier
         if not relaxed and out.backup.any():  # the paper's viable law where the rows fail (numpy, rare)
-            failed = out.backup & ((out.reason != _REASON_INVALID) | ~np.isfinite(out.w).all(axis=1))
+            failed = ~np.isfinite(out.w).all(axis=1)  # left NaN by the compiled loop for the law
             if failed.any():
                 sub = Rows(rows.A[failed], rows.b[failed], rows.values[failed], rows.barrier[failed])
                 out.w[failed] = self.model.backup_command(states[failed], sub)
-                _diagnose_loop(np.ascontiguousarray(rows.A, dtype=float), np.ascontiguousarray(rows.b, dtype=float),
-                               np.ascontiguousarray(w_nom), self._par, out.w, out.invalid, out.backup, out.u_nom,
-                               out.u_applied, out.margins, out.active, out.correction, out.intervened)
+                _decide_into(out, np.ascontiguousarray(rows.A, dtype=float), np.ascontiguousarray(rows.b, dtype=float),
+                             np.ascontiguousarray(w_nom), self._par, MODE_DIAGNOSE, relaxed, self._triples)
         info = {"u_nom": out.u_nom, "u_applied": out.u_applied, "intervened": out.intervened,
                 "status": STATUS_NAMES[out.status], "backup": out.backup, "invalid_command": out.invalid,
                 "active_rows": out.active, "constraints": out.values, "barrier": out.barrier, "margins": out.margins,
@@ -240,9 +238,9 @@ class QPSafetyFilter:
 
     @property
     def _par(self) -> np.ndarray:
-        """``(3, 2)``: weights, command_low, command_high (the compiled loops' shared parameters)."""
+        """``(1, 6)``: weights, command_low, command_high (the compiled loop's shared parameters)."""
         if "_par_array" not in self.__dict__:
-            par = np.stack([self.weights, self.model.command_low, self.model.command_high]).astype(float)
+            par = pack_parameters(self.weights, self.model.command_low, self.model.command_high)
             par.flags.writeable = False
             self.__dict__["_par_array"] = par
         return self.__dict__["_par_array"]
@@ -311,144 +309,55 @@ class _Outputs(NamedTuple):
     backup: np.ndarray
     reason: np.ndarray
     violation: np.ndarray
-    u_nom: np.ndarray
-    u_applied: np.ndarray
     margins: np.ndarray
     active: np.ndarray
     correction: np.ndarray
     intervened: np.ndarray
+    u_nom: np.ndarray
+    u_applied: np.ndarray
 
     @classmethod
     def empty(cls, n: int, J: int) -> "_Outputs":
         e = np.empty
         return cls(e((n, J, 2)), e((n, J)), e((n, J)), e((n, J)), e((n, 2)), e(n, np.int8), e(n, np.bool_),
-                   e(n, np.bool_), e(n, np.int8), e(n), e((n, 2)), e((n, 2)), e((n, J)), e((n, J), np.bool_), e(n),
-                   e(n, np.bool_))
+                   e(n, np.bool_), e(n, np.int8), e(n), e((n, J)), e((n, J), np.bool_), e(n), e(n, np.bool_),
+                   e((n, 2)), e((n, 2)))
 
     @property
     def rows(self) -> Rows:
         return Rows(self.A, self.b, self.values, self.barrier)
 
 
-#: ``info["backup_reason"]`` by code: the order of the compiled loop's ``reason``
+#: ``info["backup_reason"]`` by code: the order of :data:`~safety_filter.qp.REASON_NONE` ... ``REASON_INVALID``
 REASON_NAMES = np.array(["", "infeasible", "solver", "invalid_command"])
-_REASON_INFEASIBLE, _REASON_SOLVER, _REASON_INVALID = 1, 2, 3
 _REASON_SCALARS = tuple(REASON_NAMES)  # numpy str scalars, as indexing the labels gives on the batch path
-_BACKUP_CODE, _INFEASIBLE_CODE = int(FilterStatus.BACKUP), int(INFEASIBLE)
 
 
-@_jit
-def _scratch(m):  # pragma: no cover - compiled by numba
-    """The scratch arrays of :func:`_decide_one` for ``m`` rows (box included), carved from two allocations."""
-    f = np.empty(11 * m + 6)
-    k = np.empty(2 * m, dtype=np.bool_)
-    J = m - 4
-    return (f[0:2 * m].reshape((m, 2)), f[2 * m:3 * m], f[3 * m:4 * m], f[4 * m:5 * m], f[5 * m:6 * m],
-            f[6 * m:9 * m].reshape((m, 3)), f[9 * m:10 * m], f[10 * m:10 * m + J], f[11 * m:11 * m + 2],
-            f[11 * m + 2:11 * m + 4], k[0:m], k[m:2 * m])
-
-
-@_jit
-def _decide_one(A, b, c0, c1, par, tol, solve, relaxed, st_in, triples, Az, bz, inv, viol, mult, P, q, b_rel,
-                w_rel, w_star, act, usable, w):  # pragma: no cover - compiled by numba
-    """The filter's decision for one problem: rows ``A`` (J, 2), ``b`` (J,), command ``(c0, c1)`` (NaN/inf:
-    invalid, filtered as "stop"). ``solve``: the exact QP (else ``st_in`` and ``w`` hold a backend's checked
-    answer); where it has no answer, the least-violation LP and, with ``relaxed``, the QP with every row
-    loosened by that violation (feasible by construction; its answer, else the LP's ``w*``), otherwise ``w``
-    is left NaN for the caller's backup law. Writes ``w`` (2,); returns ``(status, reason, violation, invalid)``."""
-    J = b.shape[0]
-    s0, s1 = np.sqrt(par[0, 0]), np.sqrt(par[0, 1])
-    lo0, lo1, hi0, hi1 = par[1, 0], par[1, 1], par[2, 0], par[2, 1]
-    invalid = not (np.isfinite(c0) and np.isfinite(c1))
-    if invalid:
-        c0 = c1 = 0.0
-    if solve:
-        status = _qp_one(A, b, c0, c1, s0, s1, lo0, lo1, hi0, hi1, tol, Az, bz, inv, viol, w, act, mult)
-    else:
-        status = st_in
-    failed = status == _INFEASIBLE_CODE or not (np.isfinite(w[0]) and np.isfinite(w[1]))
-    violation = 0.0
-    if failed:
-        violation = max(_lv_one(A, b, lo0, lo1, hi0, hi1, triples, P, q, usable, w_star), 0.0)
-        w[0] = w[1] = np.nan
-        if relaxed:
-            for j in range(J):
-                b_rel[j] = b[j] + (violation + 1e-9) * np.sqrt(A[j, 0] * A[j, 0] + A[j, 1] * A[j, 1])
-            relaxed_status = _qp_one(A, b_rel, c0, c1, s0, s1, lo0, lo1, hi0, hi1, tol, Az, bz, inv, viol, w_rel,
-                                     act, mult)
-            if relaxed_status == _INFEASIBLE_CODE or not (np.isfinite(w_rel[0]) and np.isfinite(w_rel[1])):
-                w[0], w[1] = w_star[0], w_star[1]
-            else:
-                w[0], w[1] = w_rel[0], w_rel[1]
-    if invalid:
-        reason = _REASON_INVALID
-    elif not failed:
-        reason = 0
-    elif violation > tol:
-        reason = _REASON_INFEASIBLE
-    else:
-        reason = _REASON_SOLVER
-    if failed or invalid:
-        status = _BACKUP_CODE
-    return status, reason, violation, invalid
-
-
-@_jit
-def _diagnose_one(A, b, c0, c1, par, w0, w1, invalid, backup, margins, active):  # pragma: no cover - numba
-    """The diagnostics of one applied command ``(w0, w1)``: writes the row slacks ``b - A w`` and the active rows
-    (``margins`` <= 1e-8 (1 + ||A_j||)); returns ``(correction, intervened)`` (the correction of an invalid
-    command is 0)."""
-    d_u, d_r = w0 - c0, w1 - c1
-    correction = 0.0 if invalid else np.sqrt(par[0, 0] * d_u * d_u + par[0, 1] * d_r * d_r)
-    for j in range(b.shape[0]):
-        a_u, a_r = A[j, 0], A[j, 1]
-        margins[j] = b[j] - (a_u * w0 + a_r * w1)
-        active[j] = margins[j] <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
-    return correction, invalid or backup or correction > 1e-12
-
-
-@_jit
-def _decide_loop(A, b, w_nom, par, tol, solve, relaxed, triples, w, status, invalid, backup, reason,
-                 violation):  # pragma: no cover - compiled by numba
-    """:func:`_decide_one` over a batch."""
-    Az, bz, inv, viol, mult, P, q, b_rel, w_rel, w_star, act, usable = _scratch(b.shape[1] + 4)
-    for i in range(b.shape[0]):
-        st, reason[i], violation[i], invalid[i] = _decide_one(
-            A[i], b[i], w_nom[i, 0], w_nom[i, 1], par, tol, solve, relaxed, status[i], triples, Az, bz, inv, viol,
-            mult, P, q, b_rel, w_rel, w_star, act, usable, w[i])
-        status[i] = st
-        backup[i] = st == _BACKUP_CODE
-
-
-@_jit
-def _diagnose_loop(A, b, w_nom, par, w, invalid, backup, u_nom, u_applied, margins, active, correction,
-                   intervened):  # pragma: no cover - compiled by numba
-    """:func:`_diagnose_one` over a batch, with the copies ``u_nom`` and ``u_applied``."""
-    for i in range(b.shape[0]):
-        correction[i], intervened[i] = _diagnose_one(A[i], b[i], w_nom[i, 0], w_nom[i, 1], par, w[i, 0], w[i, 1],
-                                                     invalid[i], backup[i], margins[i], active[i])
-        u_nom[i, 0], u_nom[i, 1] = w_nom[i, 0], w_nom[i, 1]
-        u_applied[i, 0], u_applied[i, 1] = w[i, 0], w[i, 1]
+def _decide_into(out: _Outputs, A, b, w_nom, par, mode: int, relaxed: bool, triples) -> None:
+    """:func:`~safety_filter.qp.decide` on rows computed outside (a model without compiled rows, a backend)."""
+    decide(A, b, w_nom, par, FEAS_TOL, mode, relaxed, triples, out.w, out.status, out.invalid, out.backup, out.reason,
+           out.violation, _NONE_B, _NONE_F, out.margins, out.active, out.correction, out.intervened, out.u_nom,
+           out.u_applied)
 
 
 @lru_cache(maxsize=32)
 def _make_fused(rows_kernel):
-    """One compiled call: the model's rows, then :func:`_decide_loop` and :func:`_diagnose_loop`; returns -1
-    (and decides nothing) if a state is not finite."""
+    """One compiled call: the model's rows, then :func:`~safety_filter.qp.decide` (QP, backup, diagnostics);
+    returns -1 (and decides nothing) if a state is not finite."""
     import numba
 
     tol = FEAS_TOL
 
     def fused(S, w_nom, par, relaxed, triples, A, b, values, barrier, w, status, invalid, backup, reason, violation,
-              u_nom, u_applied, margins, active, correction, intervened):
+              margins, active, correction, intervened, u_nom, u_applied):
         for i in range(S.shape[0]):
             for k in range(S.shape[1]):
                 if not np.isfinite(S[i, k]):
                     return -1
         rows_kernel(S, A, b, values, barrier)
-        _decide_loop(A, b, w_nom, par, tol, True, relaxed, triples, w, status, invalid, backup, reason, violation)
-        _diagnose_loop(A, b, w_nom, par, w, invalid, backup, u_nom, u_applied, margins, active, correction,
-                       intervened)
+        none_b, none_f = np.empty((1, 1), dtype=np.bool_), np.empty((1, 1))
+        decide(A, b, w_nom, par, tol, MODE_FILTER, relaxed, triples, w, status, invalid, backup, reason, violation,
+               none_b, none_f, margins, active, correction, intervened, u_nom, u_applied)
         return 0
 
     return numba.njit(fused)
@@ -456,13 +365,13 @@ def _make_fused(rows_kernel):
 
 @lru_cache(maxsize=32)
 def _make_single(rows_kernel):
-    """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,), its scratch made inside (seven
-    arguments instead of twenty-one: the call's overhead is most of a single filter call). The same per-state
-    kernels on the same numbers as the batch path, so the same bits.
+    """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,), its arrays carved inside from ``f``
+    and ``flags`` (seven arguments instead of twenty-one: the call's overhead is most of a single filter call).
+    The same compiled loop on the same numbers as the batch path, so the same bits.
 
-    Writes ``f``: ``w, w, c, values, barrier, margins, correction, violation`` and ``flags``: the active rows,
-    invalid, backup, intervened; returns ``status + 4 reason``, or -1 for a non-finite state (the general
-    path raises) or, with the viable-law backup, a failed solve (the general path runs that law).
+    Writes ``f``: ``w, u_applied, u_nom, values, barrier, margins, correction, violation`` and ``flags``: the
+    active rows, invalid, backup, intervened; returns ``status + 4 reason``, or -1 for a non-finite state (the
+    general path raises) or, with the viable-law backup, a failed solve (the general path runs that law).
     """
     import numba
 
@@ -476,26 +385,21 @@ def _make_single(rows_kernel):
         S = np.empty((1, 6))
         for k in range(6):
             S[0, k] = s[k]
-        rows = np.empty(5 * J)
+        w_nom = np.empty((1, 2))
+        w_nom[0, 0], w_nom[0, 1] = c[0], c[1]
+        rows = np.empty(3 * J)
         A, b = rows[0:2 * J].reshape((1, J, 2)), rows[2 * J:3 * J].reshape((1, J))
-        values, barrier = rows[3 * J:4 * J].reshape((1, J)), rows[4 * J:5 * J].reshape((1, J))
+        values, barrier = f[6:6 + J].reshape((1, J)), f[6 + J:6 + 2 * J].reshape((1, J))
         rows_kernel(S, A, b, values, barrier)
-        Az, bz, inv, viol, mult, P, q, b_rel, w_rel, w_star, act, usable = _scratch(J + 4)
-        w = f[0:2]
-        status, reason, violation, invalid = _decide_one(A[0], b[0], c[0], c[1], par, tol, True, relaxed, 0, triples,
-                                                         Az, bz, inv, viol, mult, P, q, b_rel, w_rel, w_star, act,
-                                                         usable, w)
-        if not (np.isfinite(w[0]) and np.isfinite(w[1])):  # the viable-law backup: the general path runs it
+        codes = np.empty(2, dtype=np.int8)
+        none_b, none_f = np.empty((1, 1), dtype=np.bool_), np.empty((1, 1))
+        decide(A, b, w_nom, par, tol, MODE_FILTER, relaxed, triples, f[0:2].reshape((1, 2)), codes[0:1],
+               flags[J:J + 1], flags[J + 1:J + 2], codes[1:2], f[7 + 3 * J:8 + 3 * J], none_b, none_f,
+               f[6 + 2 * J:6 + 3 * J].reshape((1, J)), flags[0:J].reshape((1, J)), f[6 + 3 * J:7 + 3 * J],
+               flags[J + 2:J + 3], f[4:6].reshape((1, 2)), f[2:4].reshape((1, 2)))
+        if not (np.isfinite(f[0]) and np.isfinite(f[1])):  # the viable-law backup: the general path runs it
             return -1
-        backup = status == _BACKUP_CODE
-        correction, intervened = _diagnose_one(A[0], b[0], c[0], c[1], par, w[0], w[1], invalid, backup,
-                                               f[6 + 2 * J:6 + 3 * J], flags[0:J])
-        f[2], f[3], f[4], f[5] = w[0], w[1], c[0], c[1]
-        for j in range(J):
-            f[6 + j], f[6 + J + j] = values[0, j], barrier[0, j]
-        f[6 + 3 * J], f[7 + 3 * J] = correction, violation
-        flags[J], flags[J + 1], flags[J + 2] = invalid, backup, intervened
-        return status + 4 * reason
+        return codes[0] + 4 * codes[1]
 
     return numba.njit(single)
 

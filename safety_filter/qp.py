@@ -48,6 +48,7 @@ class FilterStatus(IntEnum):
 INACTIVE, ACTIVE = FilterStatus.INACTIVE, FilterStatus.ACTIVE
 INFEASIBLE = FilterStatus.BACKUP  # the QP found no solution: a filter then uses its backup
 _INACTIVE, _ACTIVE, _INFEASIBLE = int(INACTIVE), int(ACTIVE), int(INFEASIBLE)  # plain ints for the numba loop
+_BACKUP = _INFEASIBLE
 FEAS_TOL = 1e-9
 #: the tolerance a qpsolvers backend's answer is checked with (normalised rows, see :func:`meets_rows`): far
 #: below the rows' sampled-data tightening (0.005 at dt = 0.05 s), far above a converged solver's error
@@ -91,6 +92,267 @@ def _jit(function):
     return numba.njit(cache=True)(function)
 
 
+#: what :func:`decide` computes: the exact QP alone (:func:`solve_batch`), the least-violation LP alone
+#: (:func:`least_violation`), the filter's decision (QP, then the backup where it has no answer, then the
+#: diagnostics), the same decision on a backend's checked answer (``w``, ``status`` given), the diagnostics alone
+MODE_QP, MODE_LP, MODE_FILTER, MODE_CHECKED, MODE_DIAGNOSE = 0, 1, 2, 3, 4
+#: ``reason`` codes of :func:`decide` (``info["backup_reason"]``: "", "infeasible", "solver", "invalid_command")
+REASON_NONE, REASON_INFEASIBLE, REASON_SOLVER, REASON_INVALID = 0, 1, 2, 3
+
+
+@_jit
+def _feasible(Az, bz, m, z0, z1, tol):  # pragma: no cover - compiled by numba
+    """Whether the point (z0, z1) meets every normalised row."""
+    for q in range(m):
+        if Az[q, 0] * z0 + Az[q, 1] * z1 - bz[q] > tol:
+            return False
+    return True
+
+
+@_jit
+def decide(A, b, w_cmd, par, tol, mode, relaxed, triples, w, status, invalid, backup, reason, violation, active_all,
+           mult, margins, active, correction, intervened, u_nom, u_applied):  # pragma: no cover - compiled by numba
+    """The one compiled loop of the QP, its least-violation LP and the filter's decision, over a batch.
+
+    Each problem ``i``: rows ``A[i]`` (J, 2), ``b[i]`` (J,), command ``w_cmd[i]``; ``par`` (1, 6) shared or
+    (N, 6) per problem: ``(W_0, W_1, low_0, low_1, high_0, high_1)``; ``triples`` the index triples of the J + 4
+    planes (:func:`_triples`). One body per method, whatever the caller (a call per problem with a dozen array
+    arguments would cost as much as the problem):
+
+    - **the QP** (stages of the module docstring, early exit): ``w[i]`` (NaN when infeasible), ``status[i]``
+      and, in ``MODE_QP``, ``active_all[i]`` and ``mult[i]`` (N, J + 4) (box rows last);
+    - **the LP** ``min_w max_j (A_j w - b_j) / ||A_j||`` over the box (every vertex of three planes, Cramer's
+      rule; the first of the smallest): ``MODE_LP`` writes ``t*`` into ``violation[i]`` and ``w*`` into ``w[i]``;
+    - **the filter** (``MODE_FILTER``; ``MODE_CHECKED`` takes ``w[i]``, ``status[i]`` from a backend): a NaN/inf
+      command is filtered as "stop"; where the QP has no answer, the LP, then with ``relaxed`` the QP with every
+      row loosened by the least violation (feasible by construction; its answer, else ``w*``), otherwise ``w[i]``
+      is left NaN for the caller's backup law. Writes ``status`` (FilterStatus), ``invalid``, ``backup``,
+      ``reason``, ``violation`` (``max(t*, 0)``, 0 without backup), then the diagnostics;
+    - **the diagnostics** (also alone in ``MODE_DIAGNOSE``, from ``w``, ``invalid``, ``backup``): the row slacks
+      ``margins = b - A w``, ``active`` (slack <= 1e-8 (1 + ||A_j||)), the weighted ``correction`` (0 for an
+      invalid command), ``intervened``, and the copies ``u_nom``, ``u_applied``.
+
+    Arrays a mode does not write may be of any size.
+    """
+    n, J = b.shape
+    m = J + 4
+    Az = np.empty((m, 2))
+    bz = np.empty(m)
+    inv = np.empty(m)
+    viol = np.empty(m)
+    act = np.empty(m, dtype=np.bool_)
+    mul = np.empty(m)
+    P = np.empty((m, 3))
+    q = np.empty(m)
+    usable = np.empty(m, dtype=np.bool_)
+    b_rel = np.empty(J)
+    K = par.shape[0]
+    filtering = mode == MODE_FILTER or mode == MODE_CHECKED
+    for i in range(n):
+        k = min(i, K - 1)
+        s0, s1 = np.sqrt(par[k, 0]), np.sqrt(par[k, 1])
+        lo0, lo1, hi0, hi1 = par[k, 2], par[k, 3], par[k, 4], par[k, 5]
+        c0, c1 = w_cmd[i, 0], w_cmd[i, 1]
+        lw0 = lw1 = 0.0
+        if mode == MODE_DIAGNOSE:
+            bad, failed = invalid[i], backup[i]
+            w0, w1 = w[i, 0], w[i, 1]
+        else:
+            bad = not (np.isfinite(c0) and np.isfinite(c1))
+            if bad:  # no command to project: "stop"
+                c0 = c1 = 0.0
+            st = _INFEASIBLE
+            w0 = w1 = np.nan
+            if mode == MODE_CHECKED:
+                st, w0, w1 = status[i], w[i, 0], w[i, 1]
+            failed = False
+            t_star = 0.0
+            for attempt in range(2):  # 0: the rows; 1: the rows loosened by the least violation
+                if attempt == 1 or mode == MODE_QP or mode == MODE_FILTER:
+                    # ---- the QP: z = sqrt(W) w, unit rows, the box as four rows -------------------------
+                    never = False
+                    for j in range(m):
+                        if j < J:
+                            a0, a1 = A[i, j, 0] / s0, A[i, j, 1] / s1
+                            bj = b[i, j] if attempt == 0 else b_rel[j]
+                        else:
+                            kk = j - J  # box rows: w0 <= hi0, -w0 <= -lo0, w1 <= hi1, -w1 <= -lo1
+                            a0 = (1.0 if kk == 0 else (-1.0 if kk == 1 else 0.0)) / s0
+                            a1 = (1.0 if kk == 2 else (-1.0 if kk == 3 else 0.0)) / s1
+                            bj = hi0 if kk == 0 else (-lo0 if kk == 1 else (hi1 if kk == 2 else -lo1))
+                        norm = np.sqrt(a0 * a0 + a1 * a1)
+                        if norm < 1e-12:  # 0 w <= b: always or never
+                            Az[j, 0] = Az[j, 1] = 0.0
+                            inv[j] = 0.0
+                            if bj >= -tol:
+                                bz[j] = np.inf
+                            else:
+                                bz[j] = -np.inf
+                                never = True
+                        else:
+                            Az[j, 0], Az[j, 1] = a0 / norm, a1 / norm
+                            bz[j] = bj / norm
+                            inv[j] = 1.0 / norm
+                    for j in range(m):
+                        act[j] = False
+                        mul[j] = 0.0
+                    z0, z1 = c0 * s0, c1 * s1
+                    st = _INFEASIBLE
+                    w0 = w1 = np.nan
+                    if not never:
+                        feasible = True  # stage 0: the command itself
+                        for j in range(m):
+                            viol[j] = Az[j, 0] * z0 + Az[j, 1] * z1 - bz[j]
+                            if viol[j] > tol:
+                                feasible = False
+                        if feasible:
+                            w0, w1 = z0 / s0, z1 / s1
+                            st = _INACTIVE
+                        else:
+                            for j in range(m):  # stage 1: one violated row
+                                if viol[j] <= tol or not np.isfinite(viol[j]):
+                                    continue
+                                p0, p1 = z0 - viol[j] * Az[j, 0], z1 - viol[j] * Az[j, 1]
+                                if _feasible(Az, bz, m, p0, p1, tol):
+                                    w0, w1 = p0 / s0, p1 / s1
+                                    st = _ACTIVE
+                                    act[j] = True
+                                    mul[j] = 2.0 * viol[j] * inv[j]  # the original problem's (1/2 convention)
+                                    break
+                        if st == _INFEASIBLE:
+                            for j in range(m):  # stage 2: vertices, multipliers >= 0
+                                if not np.isfinite(bz[j]):
+                                    continue
+                                for kk in range(j + 1, m):
+                                    if not np.isfinite(bz[kk]):
+                                        continue
+                                    det = Az[j, 0] * Az[kk, 1] - Az[j, 1] * Az[kk, 0]
+                                    if abs(det) <= 1e-12:
+                                        continue
+                                    dinv = 1.0 / det
+                                    v0 = (bz[j] * Az[kk, 1] - bz[kk] * Az[j, 1]) * dinv
+                                    v1 = (Az[j, 0] * bz[kk] - Az[kk, 0] * bz[j]) * dinv
+                                    d0, d1 = z0 - v0, z1 - v1
+                                    l1 = (d0 * Az[kk, 1] - d1 * Az[kk, 0]) * dinv
+                                    l2 = (Az[j, 0] * d1 - Az[j, 1] * d0) * dinv
+                                    if l1 < -tol or l2 < -tol:
+                                        continue
+                                    if _feasible(Az, bz, m, v0, v1, tol):
+                                        w0, w1 = v0 / s0, v1 / s1
+                                        st = _ACTIVE
+                                        act[j] = act[kk] = True
+                                        mul[j] = 2.0 * max(l1, 0.0) * inv[j]
+                                        mul[kk] = 2.0 * max(l2, 0.0) * inv[kk]
+                                        break
+                                if st != _INFEASIBLE:
+                                    break
+                if attempt == 1:  # the relaxed QP's answer, else the least-violating w*
+                    if st == _INFEASIBLE or not (np.isfinite(w0) and np.isfinite(w1)):
+                        w0, w1 = lw0, lw1
+                    break
+                if mode == MODE_QP:
+                    break
+                failed = mode == MODE_LP or st == _INFEASIBLE or not (np.isfinite(w0) and np.isfinite(w1))
+                if not failed:
+                    break
+                # ---- the LP in (w0, w1, t): planes (A_j / ||A_j||, -1) . x <= b_j / ||A_j|| and the box faces
+                for j in range(J):
+                    a0, a1 = A[i, j, 0], A[i, j, 1]
+                    norm = np.sqrt(a0 * a0 + a1 * a1)
+                    usable[j] = norm > 1e-12
+                    rn = 1.0 / norm if usable[j] else 0.0
+                    P[j, 0], P[j, 1], P[j, 2] = a0 * rn, a1 * rn, -1.0
+                    q[j] = b[i, j] * rn if usable[j] else np.inf
+                for j in range(J, m):
+                    usable[j] = True
+                    P[j, 0] = P[j, 1] = P[j, 2] = 0.0
+                P[J, 0], q[J] = 1.0, hi0
+                P[J + 1, 0], q[J + 1] = -1.0, -lo0
+                P[J + 2, 1], q[J + 2] = 1.0, hi1
+                P[J + 3, 1], q[J + 3] = -1.0, -lo1
+                best_t = np.inf
+                best0 = best1 = 0.0
+                for r in range(triples.shape[0]):
+                    ia, ib, ic = triples[r, 0], triples[r, 1], triples[r, 2]
+                    if not (usable[ia] and usable[ib] and usable[ic]):
+                        continue
+                    a00, a01, a02 = P[ia, 0], P[ia, 1], P[ia, 2]
+                    a10, a11, a12 = P[ib, 0], P[ib, 1], P[ib, 2]
+                    a20, a21, a22 = P[ic, 0], P[ic, 1], P[ic, 2]
+                    e00 = a11 * a22 - a12 * a21
+                    e01 = a12 * a20 - a10 * a22
+                    e02 = a10 * a21 - a11 * a20
+                    det = a00 * e00 + a01 * e01 + a02 * e02
+                    if not abs(det) > 1e-12:
+                        continue
+                    r0, r1, r2 = q[ia], q[ib], q[ic]
+                    x0 = (r0 * e00 + a01 * (a12 * r2 - r1 * a22) + a02 * (r1 * a21 - a11 * r2)) / det
+                    x1 = (a00 * (r1 * a22 - a12 * r2) + r0 * e01 + a02 * (a10 * r2 - r1 * a20)) / det
+                    x2 = (a00 * (a11 * r2 - r1 * a21) + a01 * (r1 * a20 - a10 * r2) + r0 * e02) / det
+                    if not x2 < best_t:  # the first of the smallest
+                        continue
+                    feasible = True
+                    for kk in range(m):
+                        if usable[kk] and P[kk, 0] * x0 + P[kk, 1] * x1 + P[kk, 2] * x2 - q[kk] > 1e-9 * (1.0 + abs(q[kk])):
+                            feasible = False
+                            break
+                    if feasible:
+                        best_t, best0, best1 = x2, x0, x1
+                if best_t == np.inf:  # without a usable row the violation is the constant rows': the box centre
+                    t_star, lw0, lw1 = 0.0, 0.5 * (lo0 + hi0), 0.5 * (lo1 + hi1)
+                else:  # a vertex on a box face, up to the roundoff of the 3x3 solve
+                    t_star, lw0, lw1 = best_t, min(max(best0, lo0), hi0), min(max(best1, lo1), hi1)
+                if mode == MODE_LP:
+                    w0, w1 = lw0, lw1
+                    break
+                w0 = w1 = np.nan
+                if not relaxed:  # the caller's backup law decides
+                    break
+                for j in range(J):
+                    b_rel[j] = b[i, j] + (max(t_star, 0.0) + 1e-9) * np.sqrt(A[i, j, 0] * A[i, j, 0]
+                                                                              + A[i, j, 1] * A[i, j, 1])
+            w[i, 0], w[i, 1] = w0, w1
+            if mode == MODE_QP:
+                status[i] = st
+                for j in range(m):
+                    active_all[i, j] = act[j]
+                    mult[i, j] = mul[j]
+                continue
+            if mode == MODE_LP:
+                violation[i] = t_star
+                continue
+            violation[i] = max(t_star, 0.0) if failed else 0.0
+            invalid[i] = bad
+            reason[i] = (REASON_INVALID if bad else (REASON_NONE if not failed else (
+                REASON_INFEASIBLE if violation[i] > tol else REASON_SOLVER)))
+            status[i] = _BACKUP if (failed or bad) else st
+            backup[i] = failed or bad
+            failed = failed or bad
+        # ---- the diagnostics at the applied command ---------------------------------------------------------
+        d_u, d_r = w0 - c0, w1 - c1
+        corr = 0.0 if bad else np.sqrt(par[k, 0] * d_u * d_u + par[k, 1] * d_r * d_r)
+        correction[i] = corr
+        intervened[i] = bad or failed or corr > 1e-12
+        for j in range(J):
+            a_u, a_r = A[i, j, 0], A[i, j, 1]
+            margin = b[i, j] - (a_u * w0 + a_r * w1)
+            margins[i, j] = margin
+            active[i, j] = margin <= 1e-8 * (1.0 + np.sqrt(a_u * a_u + a_r * a_r))
+        u_nom[i, 0], u_nom[i, 1] = w_cmd[i, 0], w_cmd[i, 1]
+        u_applied[i, 0], u_applied[i, 1] = w0, w1
+
+
+_NONE_F, _NONE_B, _NONE_I = np.empty((1, 1)), np.empty((1, 1), dtype=np.bool_), np.empty(1, dtype=np.int8)
+
+
+def pack_parameters(weights, low, high) -> np.ndarray:
+    """``(W_0, W_1, low_0, low_1, high_0, high_1)`` as :func:`decide`'s ``par``: ``(1, 6)`` for ``(2,)`` inputs,
+    ``(N, 6)`` if any is ``(N, 2)``."""
+    parts = [np.asarray(v, dtype=float) for v in (weights, low, high)]
+    n = max(1 if p.ndim == 1 else p.shape[0] for p in parts)
+    return np.ascontiguousarray(np.concatenate([np.broadcast_to(p, (n, 2)) for p in parts], axis=1))
+
+
 def solve_batch(A, b, w_cmd, weights, low, high, tol: float = FEAS_TOL) -> QPSolution:
     """Exact solution of the batched 2-variable QP (see the module docstring), one compiled loop.
 
@@ -106,126 +368,14 @@ def solve_batch(A, b, w_cmd, weights, low, high, tol: float = FEAS_TOL) -> QPSol
     b = np.ascontiguousarray(b, dtype=float)
     w_cmd = np.ascontiguousarray(w_cmd, dtype=float)
     n, J = b.shape
-    weights, low, high = (_per_problem(v) for v in (weights, low, high))
     w = np.empty((n, 2))
     status = np.empty(n, dtype=np.int8)
     active = np.empty((n, J + 4), dtype=np.bool_)
     mult = np.empty((n, J + 4))
-    _solve_loop(A, b, w_cmd, weights, low, high, float(tol), w, status, active, mult)
+    decide(A, b, w_cmd, pack_parameters(weights, low, high), float(tol), MODE_QP, False, _triples(J + 4), w, status,
+           _NONE_B[0], _NONE_B[0], _NONE_I, _NONE_F[0], active, mult, _NONE_F, _NONE_B, _NONE_F[0], _NONE_B[0],
+           _NONE_F, _NONE_F)
     return QPSolution(w, status, active, mult)
-
-
-def _per_problem(value) -> np.ndarray:
-    """``(2,)`` or ``(N, 2)`` as a contiguous ``(1, 2)`` or ``(N, 2)`` array (the loops read row ``min(i, K-1)``)."""
-    value = np.asarray(value, dtype=float)
-    return np.ascontiguousarray(value.reshape(1, 2) if value.ndim == 1 else value)
-
-
-@_jit
-def _feasible(Az, bz, m, z0, z1, tol):  # pragma: no cover - compiled by numba
-    """Whether the point (z0, z1) meets every normalised row."""
-    for q in range(m):
-        if Az[q, 0] * z0 + Az[q, 1] * z1 - bz[q] > tol:
-            return False
-    return True
-
-
-@_jit
-def _qp_one(A, b, c0, c1, s0, s1, lo0, lo1, hi0, hi1, tol, Az, bz, inv, viol, w_out, active_out,
-            mult_out):  # pragma: no cover - compiled by numba
-    """One problem: rows ``A`` (J, 2), ``b`` (J,), command ``(c0, c1)``, ``sqrt(W) = (s0, s1)``, the box; the
-    scratch ``Az`` (m, 2), ``bz``, ``inv``, ``viol`` (m,) with m = J + 4. Writes ``w_out`` (2,) (NaN when
-    infeasible), ``active_out`` and ``mult_out`` (m,); returns the status. The stages of the module docstring,
-    with early exit."""
-    J = b.shape[0]
-    m = J + 4
-    never = False
-    for j in range(m):
-        if j < J:
-            a0, a1, bj = A[j, 0] / s0, A[j, 1] / s1, b[j]
-        else:
-            k = j - J  # box rows: w0 <= hi0, -w0 <= -lo0, w1 <= hi1, -w1 <= -lo1
-            a0 = (1.0 if k == 0 else (-1.0 if k == 1 else 0.0)) / s0
-            a1 = (1.0 if k == 2 else (-1.0 if k == 3 else 0.0)) / s1
-            bj = hi0 if k == 0 else (-lo0 if k == 1 else (hi1 if k == 2 else -lo1))
-        norm = np.sqrt(a0 * a0 + a1 * a1)
-        if norm < 1e-12:  # 0 w <= b: always or never
-            Az[j, 0] = Az[j, 1] = 0.0
-            inv[j] = 0.0
-            if bj >= -tol:
-                bz[j] = np.inf
-            else:
-                bz[j] = -np.inf
-                never = True
-        else:
-            Az[j, 0], Az[j, 1] = a0 / norm, a1 / norm
-            bz[j] = bj / norm
-            inv[j] = 1.0 / norm
-    for j in range(m):
-        active_out[j] = False
-        mult_out[j] = 0.0
-    z0, z1 = c0 * s0, c1 * s1
-    w_out[0] = w_out[1] = np.nan
-    if never:
-        return _INFEASIBLE
-    feasible = True  # stage 0: the command itself
-    for j in range(m):
-        viol[j] = Az[j, 0] * z0 + Az[j, 1] * z1 - bz[j]
-        if viol[j] > tol:
-            feasible = False
-    if feasible:
-        w_out[0], w_out[1] = z0 / s0, z1 / s1
-        return _INACTIVE
-    for j in range(m):  # stage 1: one violated row
-        if viol[j] <= tol or not np.isfinite(viol[j]):
-            continue
-        p0, p1 = z0 - viol[j] * Az[j, 0], z1 - viol[j] * Az[j, 1]
-        if _feasible(Az, bz, m, p0, p1, tol):
-            w_out[0], w_out[1] = p0 / s0, p1 / s1
-            active_out[j] = True
-            mult_out[j] = 2.0 * viol[j] * inv[j]  # the original problem's multiplier (1/2 convention)
-            return _ACTIVE
-    for j in range(m):  # stage 2: vertices, multipliers >= 0
-        if not np.isfinite(bz[j]):
-            continue
-        for k in range(j + 1, m):
-            if not np.isfinite(bz[k]):
-                continue
-            det = Az[j, 0] * Az[k, 1] - Az[j, 1] * Az[k, 0]
-            if abs(det) <= 1e-12:
-                continue
-            dinv = 1.0 / det
-            v0 = (bz[j] * Az[k, 1] - bz[k] * Az[j, 1]) * dinv
-            v1 = (Az[j, 0] * bz[k] - Az[k, 0] * bz[j]) * dinv
-            d0, d1 = z0 - v0, z1 - v1
-            l1 = (d0 * Az[k, 1] - d1 * Az[k, 0]) * dinv
-            l2 = (Az[j, 0] * d1 - Az[j, 1] * d0) * dinv
-            if l1 < -tol or l2 < -tol:
-                continue
-            if _feasible(Az, bz, m, v0, v1, tol):
-                w_out[0], w_out[1] = v0 / s0, v1 / s1
-                active_out[j] = active_out[k] = True
-                mult_out[j] = 2.0 * max(l1, 0.0) * inv[j]
-                mult_out[k] = 2.0 * max(l2, 0.0) * inv[k]
-                return _ACTIVE
-    return _INFEASIBLE
-
-
-@_jit
-def _solve_loop(A, b, w_cmd, weights, low, high, tol, w_out, status_out, active_out,
-                mult_out):  # pragma: no cover - compiled by numba
-    """:func:`_qp_one` over a batch; ``weights``, ``low``, ``high`` are (1, 2) (shared) or (N, 2)."""
-    n, J = b.shape
-    m = J + 4
-    Az = np.empty((m, 2))
-    bz = np.empty(m)
-    inv = np.empty(m)
-    viol = np.empty(m)
-    for i in range(n):
-        kw, kl, kh = min(i, weights.shape[0] - 1), min(i, low.shape[0] - 1), min(i, high.shape[0] - 1)
-        s0, s1 = np.sqrt(weights[kw, 0]), np.sqrt(weights[kw, 1])
-        status_out[i] = _qp_one(A[i], b[i], w_cmd[i, 0], w_cmd[i, 1], s0, s1, low[kl, 0], low[kl, 1], high[kh, 0],
-                                high[kh, 1], tol, Az, bz, inv, viol, w_out[i], active_out[i], mult_out[i])
 
 
 @lru_cache(maxsize=16)
@@ -236,82 +386,13 @@ def _triples(m: int) -> np.ndarray:
     return triples
 
 
-@_jit
-def _lv_one(A, b, lo0, lo1, hi0, hi1, triples, P, q, usable, w_out):  # pragma: no cover - compiled by numba
-    """The least violation of one problem (see :func:`least_violation`): writes ``w*`` into ``w_out`` (2,),
-    returns ``t*``. Scratch ``P`` (m, 3), ``q``, ``usable`` (m,). Each 3x3 system by Cramer's rule; among
-    equal optima the first triple (as an argmin)."""
-    J = b.shape[0]
-    m = J + 4
-    for j in range(J):
-        a0, a1 = A[j, 0], A[j, 1]
-        norm = np.sqrt(a0 * a0 + a1 * a1)
-        usable[j] = norm > 1e-12
-        inv = 1.0 / norm if usable[j] else 0.0
-        P[j, 0], P[j, 1], P[j, 2] = a0 * inv, a1 * inv, -1.0
-        q[j] = b[j] * inv if usable[j] else np.inf
-    for k in range(4):
-        usable[J + k] = True
-        P[J + k, 0] = P[J + k, 1] = P[J + k, 2] = 0.0
-    P[J, 0], q[J] = 1.0, hi0
-    P[J + 1, 0], q[J + 1] = -1.0, -lo0
-    P[J + 2, 1], q[J + 2] = 1.0, hi1
-    P[J + 3, 1], q[J + 3] = -1.0, -lo1
-    best_t = np.inf
-    best0 = best1 = 0.0
-    for r in range(triples.shape[0]):
-        ia, ib, ic = triples[r, 0], triples[r, 1], triples[r, 2]
-        if not (usable[ia] and usable[ib] and usable[ic]):
-            continue
-        a00, a01, a02 = P[ia, 0], P[ia, 1], P[ia, 2]
-        a10, a11, a12 = P[ib, 0], P[ib, 1], P[ib, 2]
-        a20, a21, a22 = P[ic, 0], P[ic, 1], P[ic, 2]
-        c00 = a11 * a22 - a12 * a21
-        c01 = a12 * a20 - a10 * a22
-        c02 = a10 * a21 - a11 * a20
-        det = a00 * c00 + a01 * c01 + a02 * c02
-        if not abs(det) > 1e-12:
-            continue
-        r0, r1, r2 = q[ia], q[ib], q[ic]
-        x0 = (r0 * c00 + a01 * (a12 * r2 - r1 * a22) + a02 * (r1 * a21 - a11 * r2)) / det
-        x1 = (a00 * (r1 * a22 - a12 * r2) + r0 * c01 + a02 * (a10 * r2 - r1 * a20)) / det
-        x2 = (a00 * (a11 * r2 - r1 * a21) + a01 * (r1 * a20 - a10 * r2) + r0 * c02) / det
-        if not x2 < best_t:  # the first of the smallest
-            continue
-        feasible = True
-        for k in range(m):
-            if usable[k] and P[k, 0] * x0 + P[k, 1] * x1 + P[k, 2] * x2 - q[k] > 1e-9 * (1.0 + abs(q[k])):
-                feasible = False
-                break
-        if feasible:
-            best_t, best0, best1 = x2, x0, x1
-    if best_t == np.inf:  # without a usable row the violation is that of the constant rows: the box centre
-        w_out[0], w_out[1] = 0.5 * (lo0 + hi0), 0.5 * (lo1 + hi1)
-        return 0.0
-    # a vertex on a box face, up to the roundoff of the 3x3 solve (|t*| can be ~1e6 for a nearly-zero row)
-    w_out[0] = min(max(best0, lo0), hi0)
-    w_out[1] = min(max(best1, lo1), hi1)
-    return best_t
-
-
-@_jit
-def _least_violation_loop(A, b, low, high, triples, t_out, w_out):  # pragma: no cover - compiled by numba
-    """:func:`_lv_one` over a batch (``low``, ``high``: (2,))."""
-    n, J = b.shape
-    m = J + 4
-    P = np.empty((m, 3))
-    q = np.empty(m)
-    usable = np.empty(m, dtype=np.bool_)
-    for i in range(n):
-        t_out[i] = _lv_one(A[i], b[i], low[0], low[1], high[0], high[1], triples, P, q, usable, w_out[i])
-
-
 def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
     """``min_w max_j (A_j w - b_j) / ||A_j||`` over the box, exactly: ``(t*, w*)`` per problem.
 
     An LP in ``(w, t)``; its optimum is a vertex where three of the planes ``A_j w - ||A_j|| t = b_j``
-    and the box faces meet, so all triples are enumerated (one compiled loop; it runs only for infeasible
-    problems). Rows shorter than 1e-12 are left out; without any usable row ``t* = 0`` at the box centre.
+    and the box faces meet, so all triples are enumerated (the LP of :func:`decide`; it runs only for
+    infeasible problems). Rows shorter than 1e-12 are left out; without any usable row ``t* = 0`` at the
+    box centre.
 
     :param A: ``(N, J, 2)``
     :param b: ``(N, J)``
@@ -322,9 +403,9 @@ def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
     b = np.ascontiguousarray(b, dtype=float)
     n, J = b.shape
     t_star, w_star = np.empty(n), np.empty((n, 2))
-    low2 = np.ascontiguousarray(np.broadcast_to(np.asarray(low, dtype=float), (2,)))
-    high2 = np.ascontiguousarray(np.broadcast_to(np.asarray(high, dtype=float), (2,)))
-    _least_violation_loop(A, b, low2, high2, _triples(J + 4), t_star, w_star)
+    decide(A, b, np.zeros((n, 2)), pack_parameters(np.ones(2), low, high), FEAS_TOL, MODE_LP, False,
+           _triples(J + 4), w_star, _NONE_I, _NONE_B[0], _NONE_B[0], _NONE_I, t_star, _NONE_B, _NONE_F, _NONE_F,
+           _NONE_B, _NONE_F[0], _NONE_B[0], _NONE_F, _NONE_F)
     return t_star, w_star
 
 
