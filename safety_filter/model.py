@@ -388,37 +388,29 @@ def _compiled_rows(key: tuple):
     c5_offset = (psi_max ** 2 - (psi_max - domain_margin) ** 2) / (2.0 * psi_max)
     perturbed = bool(np.any(radii > 0))
 
-    def one(S_i, A, b, values, barrier, i):
-        x, y, psi, u, v, r = S_i[0], S_i[1], S_i[2], S_i[3], S_i[4], S_i[5]
-        c, d = derivatives(x, y, psi)
-        sin, cos = sincos(psi)
-        v_dot, v_rad = sway(u, v, r)
-        for j in range(J):
-            g = d[j]
-            c_j = c[j] + (c5_offset if j == 4 else 0.0)
-            A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos, sin, u, v, r, v_dot, v_rad)
-            A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
-            values[i, j], barrier[i, j] = c[j], h_j
-
-    one = ops.jit(one)
-
     def rows(S, A, b, values, barrier):
+        # one loop, every evaluation in scalars: a call per state with array arguments (the earlier helper) cost
+        # as much as the rows themselves
         n = S.shape[0]
-        for i in range(n):
-            one(S[i], A, b, values, barrier, i)
-        if not perturbed:
-            return
         tight = np.zeros(J)
-        A_p, b_p = np.empty((1, J, 2)), np.empty((1, J))
-        val_p, bar_p = np.empty((1, J)), np.empty((1, J))
-        s_p = np.empty(6)
         worst = np.zeros(J)
         for i in range(n):
-            tight[:] = 0.0
+            x, y, psi, u, v, r = S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5]
+            c, d = derivatives(x, y, psi)
+            sin, cos = sincos(psi)
+            v_dot, v_rad = sway(u, v, r)
+            for j in range(J):
+                g = d[j]
+                c_j = c[j] + (c5_offset if j == 4 else 0.0)
+                A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos, sin, u, v, r, v_dot, v_rad)
+                A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
+                values[i, j], barrier[i, j] = c[j], h_j
+            if not perturbed:
+                continue
+            for j in range(J):
+                tight[j] = 0.0
             # the barrier h = c + tau c' is linear in the velocities: their share of the tightening is exact
             if not whole_row and tau > 0.0:
-                c, d = derivatives(S[i, 0], S[i, 1], S[i, 2])
-                sin, cos = sincos(S[i, 2])
                 for j in range(J):
                     G_x, G_y, g_r = d[j][0], d[j][1], d[j][2]
                     tight[j] += tau * (abs(G_x * cos + G_y * sin) * radii[3] + abs(-G_x * sin + G_y * cos) * radii[4]
@@ -426,20 +418,30 @@ def _compiled_rows(key: tuple):
             for k in range(6 if whole_row else 3):
                 if radii[k] == 0.0:
                     continue
-                worst[:] = 0.0
+                for j in range(J):
+                    worst[j] = 0.0
                 for sign in (-1.0, 1.0):
-                    for m in range(6):
-                        s_p[m] = S[i, m]
-                    s_p[k] += sign * radii[k]
+                    step = sign * radii[k]
+                    x_p = x + step if k == 0 else x
+                    y_p = y + step if k == 1 else y
+                    psi_p = psi + step if k == 2 else psi
+                    u_p = u + step if k == 3 else u
+                    v_p = v + step if k == 4 else v
+                    r_p = r + step if k == 5 else r
                     if k == 2 and not bounded:  # the paper's forms: stay off the poles, where the truth is not
-                        s_p[2] = min(max(s_p[2], -psi_edge), psi_edge)
-                    one(s_p, A_p, b_p, val_p, bar_p, 0)
+                        psi_p = min(max(psi_p, -psi_edge), psi_edge)
+                    c_p, d_p = derivatives(x_p, y_p, psi_p)
+                    sin_p, cos_p = sincos(psi_p)
+                    v_dot_p, v_rad_p = sway(u_p, v_p, r_p)
                     for j in range(J):
+                        g = d_p[j]
+                        c_j = c_p[j] + (c5_offset if j == 4 else 0.0)
+                        A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos_p, sin_p, u_p, v_p, r_p,
+                                                 v_dot_p, v_rad_p)
                         if whole_row:
-                            growth = (abs(A_p[0, j, 0] - A[i, j, 0]) * u_max
-                                      + abs(A_p[0, j, 1] - A[i, j, 1]) * r_max - (b_p[0, j] - b[i, j]))
+                            growth = abs(A_u - A[i, j, 0]) * u_max + abs(A_r - A[i, j, 1]) * r_max - (b_j - b[i, j])
                         else:
-                            growth = bar_p[0, j] - barrier[i, j]
+                            growth = h_j - barrier[i, j]
                         if growth > worst[j]:
                             worst[j] = growth
                 for j in range(J):
