@@ -52,7 +52,7 @@ __all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES", "FilterStatus"]
 STATUS_NAMES = np.array([status.label for status in FilterStatus])
 _BACKUP = FilterStatus.BACKUP
 _MARINE_STATE = "[x, y, psi, u_r, v_r, r]"
-_F64 = np.dtype(np.float64)
+_F64, _BOOL, _ND = np.dtype(np.float64), np.dtype(np.bool_), np.ndarray
 _STATUS_SCALARS = tuple(STATUS_NAMES)  # numpy str scalars, as indexing the labels gives on the batch path
 
 
@@ -193,8 +193,8 @@ class QPSafetyFilter:
 
         :return: the viable command (same shape as ``command``) and the diagnostics
         """
-        if (self._single_ok and type(state) is np.ndarray and type(command) is np.ndarray  # noqa: E721
-                and state.shape == (6,) and command.shape == (2,) and state.dtype == _F64 and command.dtype == _F64):
+        if (type(state) is _ND and type(command) is _ND and state.shape == (6,) and command.shape == (2,)
+                and state.dtype is _F64 and command.dtype is _F64 and self._single_ok):
             fast = self._filter_one(state, command)  # None: a case the general path decides (and raises on)
             if fast is not None:
                 return fast
@@ -253,22 +253,25 @@ class QPSafetyFilter:
         """One float64 state ``(6,)`` and command ``(2,)``: the compiled call of :func:`_make_single` (the same
         per-state kernels as the batch path, so the same bits), writing into fresh arrays (never a view a later
         call overwrites). None where the general path must decide: no compiled kernel, a non-finite state."""
-        if "_single" not in self.__dict__:  # looked up once: the model's parameters are fixed
-            fused = self._fused_kernel()
-            self._single = None if fused is None else _make_single(self.model.compiled_rows())
-        if self._single is None:
-            self._single_ok = False
-            return None
-        J = len(self.model.row_names)
-        f, flags = np.empty(8 + 3 * J), np.empty(J + 3, dtype=np.bool_)
-        code = self._single(state, command, self._par, self.backup == "relaxed", self._triples, f, flags)
+        one = self.__dict__.get("_one")
+        if one is None:  # looked up once: the model's parameters are fixed
+            if self._fused_kernel() is None:
+                self._single_ok = False
+                return None
+            J = len(self.model.row_names)
+            one = self._one = (_make_single(self.model.compiled_rows()), self._par, self.backup == "relaxed",
+                               self._triples, J, 8 + 3 * J, J + 3)
+        kernel, par, relaxed, triples, J, n_f, n_b = one
+        f, flags = np.empty(n_f), np.empty(n_b, _BOOL)
+        code = kernel(state, command, par, relaxed, triples, f, flags)
         if code < 0:
             return None
-        status, reason = code & 3, code >> 2
-        info = {"u_nom": f[4:6], "u_applied": f[2:4], "intervened": flags[J + 2], "status": _STATUS_SCALARS[status],
-                "backup": flags[J + 1], "invalid_command": flags[J], "active_rows": flags[:J],
-                "constraints": f[6:6 + J], "barrier": f[6 + J:6 + 2 * J], "margins": f[6 + 2 * J:6 + 3 * J],
-                "correction": f[6 + 3 * J], "violation": f[7 + 3 * J], "backup_reason": _REASON_SCALARS[reason]}
+        status, reason = _LABELS[code]
+        v, m = 6 + J, 6 + 2 * J
+        info = {"u_nom": f[4:6], "u_applied": f[2:4], "intervened": flags[J + 2], "status": status,
+                "backup": flags[J + 1], "invalid_command": flags[J], "active_rows": flags[:J], "constraints": f[6:v],
+                "barrier": f[v:m], "margins": f[m:m + J], "correction": f[m + J], "violation": f[m + J + 1],
+                "backup_reason": reason}
         return f[0:2], info
 
     def _fused_kernel(self):
@@ -331,6 +334,8 @@ class _Outputs(NamedTuple):
 #: ``info["backup_reason"]`` by code: the order of :data:`~safety_filter.qp.REASON_NONE` ... ``REASON_INVALID``
 REASON_NAMES = np.array(["", "infeasible", "solver", "invalid_command"])
 _REASON_SCALARS = tuple(REASON_NAMES)  # numpy str scalars, as indexing the labels gives on the batch path
+#: the single-state kernel's ``status + 4 reason`` -> the two labels
+_LABELS = tuple((_STATUS_SCALARS[code & 3] if (code & 3) < 3 else None, _REASON_SCALARS[code >> 2]) for code in range(16))
 
 
 def _decide_into(out: _Outputs, A, b, w_nom, par, mode: int, relaxed: bool, triples) -> None:

@@ -42,7 +42,9 @@ class _Filtering:
         """The filtered actions (normalised, the env's float32) and the filter's diagnostics."""
         commands = np.asarray(actions, dtype=np.float64).reshape(shape) * self._scale
         safe, finfo = self.safety_filter.filter(state, commands)
-        applied = np.clip(safe / self._scale, -1.0, 1.0).astype(np.float32)
+        applied = safe / self._scale
+        # np.clip's Python layer costs more than the two ufuncs on a few values (the same result)
+        applied = np.minimum(np.maximum(applied, -1.0, out=applied), 1.0, out=applied).astype(np.float32)
         finfo["action_applied"] = applied
         return applied, finfo
 
@@ -80,6 +82,8 @@ class VectorSafetyFilterWrapper(_Filtering, VectorWrapper):
     def __init__(self, env, safety_filter, correction_penalty: float = 0.0):
         super().__init__(env)
         self._setup(env, safety_filter, correction_penalty)
+        self._keys: tuple = ()
+        self._mask_keys: tuple = ()
 
     def step(self, actions):
         n = self.num_envs
@@ -91,8 +95,11 @@ class VectorSafetyFilterWrapper(_Filtering, VectorWrapper):
             reward = reward - self.correction_penalty * np.where(restarting, 0.0, finfo["correction"]) ** 2
         if not restarting.all():  # as SyncVectorEnv of SafetyFilterWrapper envs: masked per sub-env
             mask = ~restarting
+            keys = tuple(finfo)
+            if keys != self._keys:  # the mask keys' names, made once per set of keys
+                self._keys, self._mask_keys = keys, tuple(f"_{k}" for k in keys)
             # one mask array shared by every key's "_key" (read-only by convention, as the infos are)
-            info["safety_filter"] = {**finfo, **dict.fromkeys([f"_{k}" for k in finfo], mask)}
+            info["safety_filter"] = {**finfo, **dict.fromkeys(self._mask_keys, mask)}
             info["_safety_filter"] = mask
         return obs, reward, terminated, truncated, info
 
