@@ -239,10 +239,9 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
     flt = QPSafetyFilter(model)
     for size in sizes:
         reps = max(3, 20000 // size)
-        for label, accelerate in (("compiled", None), ("numpy", False)):
-            t = _median_time(lambda: [solve_batch(rows.A[:size], rows.b[:size], commands[:size], weights, low, high,
-                                                  accelerate=accelerate) for _ in range(reps)], repeats)
-            out[f"solves/s {label} N={size}"] = size * reps / t
+        t = _median_time(lambda: [solve_batch(rows.A[:size], rows.b[:size], commands[:size], weights, low, high)
+                                  for _ in range(reps)], repeats)
+        out[f"solves/s compiled N={size}"] = size * reps / t
         t = _median_time(lambda: [flt.filter(states[:size], commands[:size]) for _ in range(max(1, reps // 4))],
                          repeats)
         out[f"filter calls (rows + solve) per state/s N={size}"] = size * max(1, reps // 4) / t
@@ -325,8 +324,10 @@ def main(argv=None) -> None:
                  f"its numpy path {v['native numpy N=1024'] / sync_pure:.0f}x |")
     for n in (1024, 4096):
         bare, filtered = v[f"vector env N={n}"], v[f"filtered vector env N={n}"]
+        share = (1.0 / filtered - 1.0 / bare) * 1e6  # the filter's own time per filtered env-step
         lines.append(f"| native vector env N = {n}, bare / behind VectorSafetyFilterWrapper (QP), random actions | "
-                     f"{bare:,.0f} / {filtered:,.0f} steps/s | filtered {filtered / bare * 100:.0f}% |")
+                     f"{bare:,.0f} / {filtered:,.0f} steps/s | filtered {filtered / bare * 100:.0f}%; the filter's "
+                     f"share {share:.2f} us per state |")
     one, osqp = f["one filter call exact [s]"], f["one filter call osqp [s]"]
     lines.append(f"| one filter call, state (6,), command (2,), still water: exact / solver='osqp' | "
                  f"{one * 1e6:.1f} / {osqp * 1e6:.0f} us | {osqp / one:.0f}x faster |")
@@ -337,8 +338,8 @@ def main(argv=None) -> None:
                  f"{f['max |exact - daqp|']:.1e} / {f['max |exact - osqp default|']:.1e} (OSQP's median "
                  f"{f['median |exact - osqp default|']:.1e}) | |")
     for n in (1, 64, 1024, 16384):
-        lines.append(f"| batched exact solves, N = {n} | {f[f'solves/s compiled N={n}']:,.0f} /s (numpy path "
-                     f"{f[f'solves/s numpy N={n}']:,.0f} /s); whole filter {f[f'filter calls (rows + solve) per state/s N={n}']:,.0f} states/s | |")
+        lines.append(f"| batched exact solves, N = {n} | {f[f'solves/s compiled N={n}']:,.0f} /s; whole filter "
+                     f"{f[f'filter calls (rows + solve) per state/s N={n}']:,.0f} states/s | |")
     for scenario, label in (("nominal", "the QP filter"),
                             ("realistic", "the robust QP filter (uncertainty='realistic')")):
         if f"PPO steps/s {scenario} without filter" in t:
