@@ -20,8 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # -- the native vector env -----------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("make", [lambda: ViableMarineVectorEnv(2, accelerate=False),
-                                  lambda: ViableMarineVectorEnv(2), lambda: ViableMarineEnv()])
+@pytest.mark.parametrize("make", [lambda: ViableMarineVectorEnv(2), lambda: ViableMarineEnv()])
 def test_reset_rejects_velocities_beyond_the_vehicles_range_and_names_the_bound(make):
     env = make()
     state = [-1.0, 0.0, 0.0, 1e3, 0.0, 0.0]
@@ -36,11 +35,9 @@ def test_reset_rejects_velocities_beyond_the_vehicles_range_and_names_the_bound(
         env.reset(options={"state": [bad, bad] if isinstance(env, ViableMarineVectorEnv) else bad})
 
 
-@pytest.mark.parametrize("accelerate", [False, None])
-def test_a_diverging_step_is_a_terminating_violation_with_cost_never_a_nan_state(accelerate):
+def test_a_diverging_step_is_a_terminating_violation_with_cost_never_a_nan_state():
     # a control period far beyond the RK4's stability for the yaw drag (0.45 |r| / m33 ~ 70 1/s at r = 1.9)
-    env = ViableMarineVectorEnv(2, accelerate=accelerate, dt=1.0, substeps=1, terminate_on_violation=False,
-                                horizon=100.0)
+    env = ViableMarineVectorEnv(2, dt=1.0, substeps=1, terminate_on_violation=False, horizon=100.0)
     r = 0.99 * env.config.velocity_limits[2]
     env.reset(seed=0, options={"state": [[-1.0, 0.0, 0.0, 0.0, 0.0, r], [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]})
     with warnings.catch_warnings():
@@ -193,7 +190,7 @@ def test_boolean_flags_reject_strings(name):
 
 def test_a_tiny_control_period_with_a_random_current_does_not_preallocate_the_episode():
     env = ViableMarineEnv(dt=1e-6, current="random")
-    venv = ViableMarineVectorEnv(2, dt=1e-6, current="random", accelerate=False)
+    venv = ViableMarineVectorEnv(2, dt=1e-6, current="random")
     env.reset(seed=1)  # the first call imports and compiles
     venv.reset(seed=1)
     tracemalloc.start()

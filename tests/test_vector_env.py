@@ -9,9 +9,6 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import viable_marine_env  # noqa: F401
 from viable_marine_env import ViableMarineVectorEnv
-from viable_marine_env.kernel_ops import compiled_scalar_ops
-
-ACCELERATIONS = [False] + ([True] if compiled_scalar_ops() is not None else [])
 
 
 def _compare_infos(info_vec, info_sync, where):
@@ -29,17 +26,16 @@ def _compare_infos(info_vec, info_sync, where):
             np.testing.assert_allclose(value.astype(float), expected.astype(float), atol=1e-9, err_msg=str((where, key)))
 
 
-@pytest.mark.parametrize("accelerate", ACCELERATIONS)
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize("num_envs, kwargs", [(6, {"horizon": 3.0}), (5, {"current": "random", "horizon": 4.0}),
                                               (4, {"uncertainty": "realistic", "horizon": 3.0}),
                                               (3, {"plant": "random", "measurement_error": MeasurementError(kind="bias"),
                                                    "horizon": 2.0}),
                                                (1, {"horizon": 1.0}), (4, {"action_type": "thrust", "horizon": 2.0})])
-def test_vector_env_equals_n_single_envs(accelerate, mode, num_envs, kwargs):
+def test_vector_env_equals_n_single_envs(mode, num_envs, kwargs):
     """Same seeds and actions: states to 1e-9, and the same rewards, flags and infos as SyncVectorEnv."""
     vec = gym.make_vec("ViableMarine-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
-                       autoreset_mode=mode, accelerate=accelerate, **kwargs)
+                       autoreset_mode=mode, **kwargs)
     assert isinstance(vec.unwrapped, ViableMarineVectorEnv)
     sync = SyncVectorEnv([lambda: gym.make("ViableMarine-v0", **kwargs) for _ in range(num_envs)], autoreset_mode=mode)
     obs_v, info_v = vec.reset(seed=11)
@@ -79,20 +75,6 @@ def test_spaces_metadata_and_bad_input():
         vec.step(np.zeros((2, 2), np.float32))
     with pytest.raises(ValueError, match="num_envs"):
         ViableMarineVectorEnv(0)
-
-
-def test_numpy_and_compiled_paths_agree():
-    if len(ACCELERATIONS) < 2:
-        pytest.skip("numba is not installed")
-    a = ViableMarineVectorEnv(64, accelerate=False, current="random")
-    b = ViableMarineVectorEnv(64, accelerate=True, current="random")
-    a.reset(seed=4), b.reset(seed=4)
-    rng = np.random.default_rng(1)
-    for _ in range(100):
-        actions = rng.uniform(-1, 1, (64, 2))
-        ra, rb = a.step(actions), b.step(actions)
-        np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(ra[1], rb[1], atol=1e-10)
 
 
 def test_autoreset_disabled_with_a_reset_mask():

@@ -286,6 +286,20 @@ def _scalar_constraint_kernel(sensor: SensorParams):
     return make_constraint_kernel(sensor, kernel_ops.best_scalar_ops())
 
 
+#: candidates a reset draws at a time (``sample_viable_states(1, ...)``'s batch: about 22% of the box is in K)
+RESET_CANDIDATES = 16
+
+
+def sampling_box(sensor: SensorParams, margin: float, y_max: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``low`` and ``high`` of the box the initial poses are drawn from (checked arguments)."""
+    if not margin >= 0:
+        raise ValueError(f"margin={margin!r} is not allowed: margin must be >= 0")
+    y_max = sensor.L_max if y_max is None else float(y_max)
+    if not y_max > 0:
+        raise ValueError(f"y_max={y_max!r} is not allowed: y_max must be > 0 m")
+    return np.array([-sensor.L_max, -y_max, -sensor.psi_max]), np.array([0.0, y_max, sensor.psi_max])
+
+
 def sample_viable_states(n: int, rng: np.random.Generator | int | None = None,
                          sensor: SensorParams = SensorParams(), margin: float = 0.0,
                          y_max: float | None = None) -> np.ndarray:
@@ -302,20 +316,14 @@ def sample_viable_states(n: int, rng: np.random.Generator | int | None = None,
     """
     if int(n) != n or n < 0:
         raise ValueError(f"n={n!r} is not allowed: n must be an integer >= 0")
-    if not margin >= 0:
-        raise ValueError(f"margin={margin!r} is not allowed: margin must be >= 0")
+    low, high = sampling_box(sensor, margin, y_max)
     rng = np.random.default_rng(rng)
-    y_max = sensor.L_max if y_max is None else float(y_max)
-    if not y_max > 0:
-        raise ValueError(f"y_max={y_max!r} is not allowed: y_max must be > 0 m")
-    low = np.array([-sensor.L_max, -y_max, -sensor.psi_max])
-    high = np.array([0.0, y_max, sensor.psi_max])
     out = np.zeros((int(n), 6))
     filled = 0
     for _ in range(10_000):
         if filled >= n:
             break
-        batch = max(16, 5 * (int(n) - filled))  # about 22% of the default box is in K
+        batch = max(RESET_CANDIDATES, 5 * (int(n) - filled))  # about 22% of the default box is in K
         eta = rng.uniform(low, high, size=(batch, 3))
         eta = eta[_inside(eta, sensor, margin)][: int(n) - filled]
         out[filled : filled + len(eta), :3] = eta
@@ -325,35 +333,68 @@ def sample_viable_states(n: int, rng: np.random.Generator | int | None = None,
     return out
 
 
+@lru_cache(maxsize=16)
+def first_viable_kernel(sensor: SensorParams) -> Callable:
+    """``first_viable(U, low, span, margin) -> (q, x, y, psi)``: the first candidate ``q`` of the uniform draws
+    ``U`` (m, 3) in [0, 1), mapped to the box ``low + span * U[q]``, with every ``c_j <= -margin`` and its pose;
+    ``q = -1`` if none is (compiled with numba). The draws are ``Generator.random``'s: the pose is the one
+    ``Generator.uniform(low, low + span)`` would have drawn (``low + (high - low) * next_double``)."""
+    ops = kernel_ops.best_scalar_ops()
+    constraint_values = make_constraint_kernel(sensor, ops)
+
+    def first_viable(U, low, span, margin):
+        for q in range(U.shape[0]):
+            x = low[0] + span[0] * U[q, 0]
+            y = low[1] + span[1] * U[q, 1]
+            psi = low[2] + span[2] * U[q, 2]
+            c1, c2, c3, c4, c5 = constraint_values(x, y, psi)
+            if max(max(max(c1, c2), max(c3, c4)), c5) <= -margin:
+                return q, x, y, psi
+        return -1, 0.0, 0.0, 0.0
+
+    return ops.jit(first_viable)
+
+
+@lru_cache(maxsize=16)
+def _first_viable_each(sensor: SensorParams) -> Callable:
+    """``each(U, low, span, margin, rows, out) -> found``: :func:`first_viable_kernel` of every block ``U[j]``,
+    the pose into ``out[rows[j], :3]``."""
+    ops = kernel_ops.best_scalar_ops()
+    first_viable = first_viable_kernel(sensor)
+
+    def each(U, low, span, margin, rows, out):
+        found = np.zeros(U.shape[0], dtype=np.bool_)
+        for j in range(U.shape[0]):
+            q, x, y, psi = first_viable(U[j], low, span, margin)
+            if q >= 0:
+                out[rows[j], 0] = x
+                out[rows[j], 1] = y
+                out[rows[j], 2] = psi
+                found[j] = True
+        return found
+
+    return ops.jit(each)
+
+
 def sample_viable_states_each(rngs: list[np.random.Generator], sensor: SensorParams = SensorParams(),
                               margin: float = 0.0, y_max: float | None = None) -> np.ndarray:
-    """One state per generator, each exactly ``sample_viable_states(1, rng, ...)[0]``, checked in one batch.
+    """One state per generator, each exactly ``sample_viable_states(1, rng, ...)[0]``, tested in one batch.
 
-    The native vector env resets its finished sub-envs with this: every sub-env draws from its own
-    generator (so that it matches a single env), while the rejection test runs once over all draws.
+    Every generator draws its candidates itself (one call each, the numbers ``Generator.uniform`` would
+    give), so that each state is the one a single env would draw, while one compiled loop tests them all.
     """
     if not rngs:
         return np.zeros((0, 6))
-    if not margin >= 0:
-        raise ValueError(f"margin={margin!r} is not allowed: margin must be >= 0")
-    y_max = sensor.L_max if y_max is None else float(y_max)
-    if not y_max > 0:
-        raise ValueError(f"y_max={y_max!r} is not allowed: y_max must be > 0 m")
-    low = np.array([-sensor.L_max, -y_max, -sensor.psi_max])
-    high = np.array([0.0, y_max, sensor.psi_max])
+    low, high = sampling_box(sensor, margin, y_max)
+    span = high - low  # as Generator.uniform computes it
+    each = _first_viable_each(sensor)
     out = np.zeros((len(rngs), 6))
-    pending = list(range(len(rngs)))
+    pending = np.arange(len(rngs))
     for _ in range(10_000):
-        if not pending:
+        if not len(pending):
             return out
-        blocks = np.stack([rngs[i].uniform(low, high, size=(16, 3)) for i in pending])  # as batch=16 above
-        ok = in_viability_set(blocks.reshape(-1, 3), sensor, margin).reshape(len(pending), 16)
-        still = []
-        for row, i in enumerate(pending):
-            hits = np.flatnonzero(ok[row])
-            if len(hits):
-                out[i, :3] = blocks[row, hits[0]]
-            else:
-                still.append(i)
-        pending = still
+        draws = np.empty((len(pending), RESET_CANDIDATES, 3))
+        for row, i in enumerate(pending.tolist()):
+            rngs[i].random(out=draws[row])
+        pending = pending[~each(draws, low, span, float(margin), pending, out)]
     raise ValueError(f"margin={margin!r} is not allowed: no state of K keeps every c_j <= -margin")
