@@ -25,9 +25,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import kernel_ops
-from ._batch import (A_TIME_TO_GOAL, B_CLIPPED, B_ENDED, B_EP_IN_GOAL, B_EP_SUCCESS, B_SATURATED, B_SUCCESS,
-                     B_TERMINATED, B_TRUNCATED, B_VIOLATION, BAD_ACTION, F_COST, F_DIRECTION, F_EP_COST, F_EP_MAX_C,
-                     F_MAX_C, F_REWARD, F_SPEED, F_TIME, F_TIME_TO_GOAL, I_EP_SATURATED, I_EP_VIOLATIONS, N_STEPS,
+from ._batch import (A_TIME_TO_GOAL, B_SUCCESS, B_VIOLATION, BAD_ACTION, F_COST, F_MAX_C, F_TIME, N_STEPS,
                      make_restart, make_vector_step)
 from .currents import MAX_PRECOMPUTED_STEPS, ConstantCurrent, NoCurrent
 from .env import VIOLATION_TOLERANCE, EnvConfig
@@ -179,7 +177,7 @@ class ViableMarineVectorEnv(VectorEnv):
             self._begin(rest, outputs, new_episode=False)
         self._prev_done[mask] = False
         info = {"constraints": cons, "max_constraint": F[F_MAX_C], "violation": B[B_VIOLATION], "cost": F[F_COST],
-                "success": B[B_SUCCESS], "time": F[F_TIME], "state_estimate": estimate}
+                "success": B[B_SUCCESS], "time": F[F_TIME], "state_estimate": estimate}  # the reset's keys
         mask = mask.copy()  # one mask for every key (infos are read-only)
         for key, value in list(info.items()):
             value[rest] = 0
@@ -274,19 +272,20 @@ class ViableMarineVectorEnv(VectorEnv):
             self._SD, self._C = sd_step, c_step
             self._refuse(a, ended_count)
         every = np.ones(n, dtype=bool)  # one mask for every key every sub-env reports (infos are read-only)
-        info = {"constraints": cons, "max_constraint": F[F_MAX_C], "violation": B[B_VIOLATION], "cost": F[F_COST],
-                "success": B[B_SUCCESS], "saturated": B[B_SATURATED], "thrust": thrust,
-                "action_clipped": B[B_CLIPPED], "current_speed": F[F_SPEED], "current_direction": F[F_DIRECTION],
-                "time": F[F_TIME], "state_estimate": estimate,
+        # the rows of the outputs (one unpacking each: the order of the F_*, B_*, I_* rows of _batch)
+        reward, max_c, cost, t, speed, direction, ep_cost, ep_max_c, time_to_goal = F
+        terminated, truncated, violation, success, saturated, clipped, ep_success, ep_in_goal, ended = B
+        ep_violations, ep_saturated = I
+        info = {"constraints": cons, "max_constraint": max_c, "violation": violation, "cost": cost,
+                "success": success, "saturated": saturated, "thrust": thrust, "action_clipped": clipped,
+                "current_speed": speed, "current_direction": direction, "time": t, "state_estimate": estimate,
                 "_constraints": every, "_max_constraint": every, "_violation": every, "_cost": every,
                 "_success": every, "_saturated": every, "_thrust": every, "_action_clipped": every,
                 "_current_speed": every, "_current_direction": every, "_time": every, "_state_estimate": every}
-        terminated, truncated, ended = B[B_TERMINATED], B[B_TRUNCATED], B[B_ENDED]
         if ended_count:
-            episode = {"episode_cost": F[F_EP_COST], "episode_violations": I[I_EP_VIOLATIONS],
-                       "episode_max_constraint": F[F_EP_MAX_C], "episode_success": B[B_EP_SUCCESS],
-                       "is_success": B[B_EP_SUCCESS], "time_to_goal": F[F_TIME_TO_GOAL],
-                       "episode_ends_in_goal": B[B_EP_IN_GOAL], "episode_saturated_steps": I[I_EP_SATURATED]}
+            episode = {"episode_cost": ep_cost, "episode_violations": ep_violations, "episode_max_constraint": ep_max_c,
+                       "episode_success": ep_success, "is_success": ep_success, "time_to_goal": time_to_goal,
+                       "episode_ends_in_goal": ep_in_goal, "episode_saturated_steps": ep_saturated}
             if self.autoreset_mode == AutoresetMode.SAME_STEP:
                 # as SyncVectorEnv builds it: entries of the envs that did not end are zero and masked out
                 final_info = {key: (value & ended if key.startswith("_") else _zero_where_not(value, ended))
@@ -312,7 +311,7 @@ class ViableMarineVectorEnv(VectorEnv):
                 else:
                     del info[key], info[f"_{key}"]
         self._prev_done = done
-        return obs, F[F_REWARD], terminated, truncated, info
+        return obs, reward, terminated, truncated, info
 
     def _refuse(self, a: np.ndarray, status: int):
         if status == BAD_ACTION:
