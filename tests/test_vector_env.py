@@ -77,6 +77,59 @@ def test_spaces_metadata_and_bad_input():
         ViableMarineVectorEnv(0)
 
 
+def _numpy_reference_step(cfg, S, AP, P, E, steps, goal_before, actions, c_step, c_obs):
+    """The vector env's step written with numpy: the env's kernels on arrays (``kernel_ops.ARRAY``), the
+    reference of the compiled loop (``viable_marine_env._batch``) for sub-envs that do not restart."""
+    from viable_marine_env.env import VIOLATION_TOLERANCE
+    from viable_marine_env.kernel_ops import ARRAY
+    from viable_marine_env.task import OBSERVATION_HIGH
+
+    step, evaluate = cfg.kernels(ARRAY)
+    n, last = S.shape[1], E.shape[1] - 1
+    a = np.clip(actions, -1.0, 1.0)
+    now = E[np.arange(n), np.minimum(steps, last)].T
+    after = E[np.arange(n), np.minimum(steps + 1, last)].T
+    s, ap, f_p, f_st, saturated, worst_c = step(*S, a[:, 0], a[:, 1], *c_step, *AP, *now[3:], *P)
+    s = np.stack(s)
+    entries, cons, _, goal_distance, in_goal = evaluate(*s, *c_obs)
+    if last > 0:  # the policy observes the estimate
+        entries = evaluate(*(s + after), *c_obs)[0]
+    obs = np.clip(np.stack(entries, axis=-1), -OBSERVATION_HIGH, OBSERVATION_HIGH).astype(np.float32)
+    violation = worst_c > VIOLATION_TOLERANCE
+    reward = cfg.reward(goal_before, goal_distance, in_goal, a[:, 0], a[:, 1], violation)
+    thrust = np.stack(np.broadcast_arrays(f_p, f_st), axis=1)
+    return {"state": s, "autopilot": np.stack(np.broadcast_arrays(*ap)), "obs": obs, "cons": np.stack(cons, axis=1),
+            "max_constraint": worst_c, "reward": reward, "thrust": thrust, "estimate": (s + after).T,
+            "saturated": np.broadcast_to(saturated, (n,)), "goal_distance": goal_distance}
+
+
+@pytest.mark.parametrize("kwargs", [{"current": "random"}, {"uncertainty": "realistic"},
+                                    {"action_type": "thrust", "current": (0.04, 3.0)}])
+def test_compiled_step_equals_the_numpy_reference(kwargs):
+    """Every step of the compiled loop against the same kernels run on numpy arrays, from the same state."""
+    env = ViableMarineVectorEnv(64, terminate_on_violation=False, horizon=1000.0, **kwargs)
+    env.reset(seed=4)
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        actions = rng.uniform(-1.2, 1.2, (64, 2))
+        before = [v.copy() for v in (env._S, env._AP, env._P, env._E, env._CNT[0], env._ACC[0], env._C)]
+        obs, reward, terminated, truncated, info = env.step(actions)
+        ref = _numpy_reference_step(env.config, *before[:6], actions, before[6], env._C)
+        assert not (terminated | truncated).any()
+        # the numpy kernels take sin and cos through one tan (a few ulps off math.sin, math.cos)
+        np.testing.assert_allclose(env._S, ref["state"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(env._AP, ref["autopilot"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(obs, ref["obs"], rtol=0, atol=2e-6)  # float32: one ulp at 5
+        np.testing.assert_allclose(reward, ref["reward"], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(info["constraints"], ref["cons"], rtol=1e-9, atol=1e-12)  # 1/cos near pi/2 amplifies the ulps
+        np.testing.assert_allclose(info["max_constraint"], ref["max_constraint"], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(info["thrust"], ref["thrust"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(info["state_estimate"], ref["estimate"], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(info["saturated"], ref["saturated"])
+        np.testing.assert_array_equal(info["action_clipped"], np.any(np.abs(actions) > 1.0, axis=1))
+        np.testing.assert_allclose(env._ACC[0], ref["goal_distance"], rtol=0, atol=1e-12)
+
+
 def test_autoreset_disabled_with_a_reset_mask():
     vec = ViableMarineVectorEnv(2, autoreset_mode="Disabled", horizon=0.1)
     vec.reset(seed=0)
@@ -121,3 +174,24 @@ def test_sb3_adapter_trains_ppo_and_reports_episodes():
         finished += [i for i, d in zip(infos, done) if d]
     assert finished and all("terminal_observation" in i and "episode" in i for i in finished)
     assert all(i["TimeLimit.truncated"] for i in finished if i["episode_cost"] == 0)
+
+
+def test_initial_states_are_the_single_envs_bit_for_bit():
+    """The restart loop tests each sub-env's own candidates (drawn by its generator in one call): the same
+    states as the single env's rejection sampling, to the bit, at reset and at every autoreset."""
+    from viable_marine_env import ViableMarineEnv
+
+    n = 8
+    vec = ViableMarineVectorEnv(n, horizon=0.05)  # every episode is one step: the next step restarts it
+    singles = [ViableMarineEnv(horizon=0.05) for _ in range(n)]
+    vec.reset(seed=3)
+    for i, env in enumerate(singles):
+        env.reset(seed=3 + i)
+    for _ in range(5):
+        np.testing.assert_array_equal(vec.state, np.array([env.state for env in singles]))
+        vec.step(np.zeros((n, 2)))
+        _, _, _, truncated, _ = vec.step(np.zeros((n, 2)))  # NEXT_STEP: the autoreset
+        assert not truncated.any()
+        for env in singles:
+            env.step(np.zeros(2))
+            env.reset()
