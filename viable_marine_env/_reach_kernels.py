@@ -1,6 +1,6 @@
 """Compiled sweeps of :mod:`viable_marine_env.reachability` (numba, cached on disk by numba itself).
 
-Both sweeps are Gauss-Seidel passes of a semi-Lagrangian scheme on a uniform (x, y, psi) grid. For the
+Both sweeps (one body, :func:`_sweep`) are Gauss-Seidel passes of a semi-Lagrangian scheme on a uniform (x, y, psi) grid. For the
 kinematic model the foot point of a node under one control (and one current direction) is the node
 plus an offset that depends only on the node's heading index, so the interpolation's integer offsets
 and weights are tabulated once per (heading, control, current direction) and the inner loop is eight
@@ -55,6 +55,70 @@ def _parts(V, i, j, k, base, frac, off_grid):
 
 
 @njit(cache=True)
+def _sweep(V, active, base, frac, order, minimum_time, gamma, v_cap, margin):
+    """One Gauss-Seidel pass of either scheme; the lines that differ are marked by ``minimum_time``.
+
+    - minimum time (Kruzkov-transformed, ``v = 1 - exp(-T / tau)``, 0 on G, 1 off K):
+      ``v = min_c max_d [(1 - gamma) + gamma I[v](foot_cd)]``, values above ``v_cap`` set to 1, and the
+      change is the largest decrease of a time in units of tau, ``ln((1 - v_new) / (1 - v_old))``;
+    - viability kernel: ``V = min(margin, max_c min_d I[V](foot_cd))`` (off the grid counts as outside,
+      -1), the change the largest decrease of V.
+    """
+    nx, ny, npsi = V.shape
+    nc, nd = base.shape[1], base.shape[2]
+    beta = 1.0 - gamma
+    off_grid = 1.0 if minimum_time else -1.0
+    change = 0.0
+    for a in range(nx):
+        i = a if order[0] > 0 else nx - 1 - a
+        for b in range(ny):
+            j = b if order[1] > 0 else ny - 1 - b
+            for e in range(npsi):
+                k = e if order[2] > 0 else npsi - 1 - e
+                if not active[i, j, k]:
+                    continue
+                best = 1.0 if minimum_time else -np.inf  # the controls' choice: min (time) / max (kernel)
+                for c in range(nc):
+                    worst = 0.0 if minimum_time else np.inf  # the current's choice: max (time) / min (kernel)
+                    for d in range(nd):
+                        acc, w_self = _parts(V, i, j, k, base[k, c, d], frac[k, c, d], off_grid)
+                        if minimum_time:
+                            q = (beta + gamma * acc) / (1.0 - gamma * w_self)
+                            if q > worst:
+                                worst = q
+                        else:
+                            if w_self >= 1.0 - 1e-9:
+                                q = np.inf  # this control and current keep the vehicle where it is
+                            else:
+                                q = acc / (1.0 - w_self)
+                            if q < worst:
+                                worst = q
+                    if minimum_time:
+                        if worst < best:
+                            best = worst
+                    elif worst > best:
+                        best = worst
+                if minimum_time:
+                    if best > v_cap:
+                        best = 1.0
+                elif best > margin[i, j, k]:
+                    best = margin[i, j, k]
+                old = V[i, j, k]
+                if best < old:
+                    if not minimum_time:
+                        if old - best > change:
+                            change = old - best
+                    elif old < 1.0:
+                        rel = np.log((1.0 - best) / (1.0 - old))
+                        if rel > change:
+                            change = rel
+                    else:
+                        change = np.inf
+                    V[i, j, k] = best
+    return change
+
+
+@njit(cache=True)
 def sweep_time(v, active, base, frac, gamma, v_cap, order):
     """One Gauss-Seidel pass of the Kruzkov-transformed minimum time, ``v = 1 - exp(-T / tau)``::
 
@@ -68,40 +132,7 @@ def sweep_time(v, active, base, frac, gamma, v_cap, order):
     :param order: (3,) +1 / -1, the direction of the pass along each axis
     :return: the largest decrease of a time in this pass, in units of tau (``ln((1 - v_new) / (1 - v_old))``)
     """
-    nx, ny, npsi = v.shape
-    nc, nd = base.shape[1], base.shape[2]
-    beta = 1.0 - gamma
-    change = 0.0
-    for a in range(nx):
-        i = a if order[0] > 0 else nx - 1 - a
-        for b in range(ny):
-            j = b if order[1] > 0 else ny - 1 - b
-            for e in range(npsi):
-                k = e if order[2] > 0 else npsi - 1 - e
-                if not active[i, j, k]:
-                    continue
-                best = 1.0
-                for c in range(nc):
-                    worst = 0.0
-                    for d in range(nd):
-                        acc, w_self = _parts(v, i, j, k, base[k, c, d], frac[k, c, d], 1.0)
-                        q = (beta + gamma * acc) / (1.0 - gamma * w_self)
-                        if q > worst:
-                            worst = q
-                    if worst < best:
-                        best = worst
-                if best > v_cap:
-                    best = 1.0
-                old = v[i, j, k]
-                if best < old:
-                    if old < 1.0:
-                        rel = np.log((1.0 - best) / (1.0 - old))
-                        if rel > change:
-                            change = rel
-                    else:
-                        change = np.inf
-                    v[i, j, k] = best
-    return change
+    return _sweep(v, active, base, frac, order, True, gamma, v_cap, v)
 
 
 @njit(cache=True)
@@ -113,36 +144,4 @@ def sweep_kernel(V, margin, active, base, frac, order):
     :param active: nodes updated (those of K); off the grid counts as outside (value -1)
     :return: the largest decrease of V in this pass
     """
-    nx, ny, npsi = V.shape
-    nc, nd = base.shape[1], base.shape[2]
-    change = 0.0
-    for a in range(nx):
-        i = a if order[0] > 0 else nx - 1 - a
-        for b in range(ny):
-            j = b if order[1] > 0 else ny - 1 - b
-            for e in range(npsi):
-                k = e if order[2] > 0 else npsi - 1 - e
-                if not active[i, j, k]:
-                    continue
-                best = -np.inf
-                for c in range(nc):
-                    worst = np.inf
-                    for d in range(nd):
-                        acc, w_self = _parts(V, i, j, k, base[k, c, d], frac[k, c, d], -1.0)
-                        if w_self >= 1.0 - 1e-9:
-                            q = np.inf  # this control and current keep the vehicle where it is
-                        else:
-                            q = acc / (1.0 - w_self)
-                        if q < worst:
-                            worst = q
-                    if worst > best:
-                        best = worst
-                m = margin[i, j, k]
-                if best > m:
-                    best = m
-                old = V[i, j, k]
-                if best < old:
-                    if old - best > change:
-                        change = old - best
-                    V[i, j, k] = best
-    return change
+    return _sweep(V, active, base, frac, order, False, 1.0, 0.0, margin)
