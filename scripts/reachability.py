@@ -26,11 +26,12 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from agents.benchmark import EVAL_SEED
-from agents.policies import AdversarialPolicy, ConstantPolicy
+from agents.policies import AdversarialPolicy
 from agents.rollout import run_episodes
 from safety_filter import QPSafetyFilter, VectorSafetyFilterWrapper
 from viable_marine_env import ViableMarineVectorEnv
@@ -181,7 +182,9 @@ def main(argv=None) -> None:
     inside = kern.contains(kern_starts)
     ks = kern_starts[inside][: args.episodes]
     kept = {}
-    for name, policy in (("zero command", ConstantPolicy((0.0, 0.0))), ("adversarial command", None)):
+    # the zero command for every sub-env, with SB3's predict signature
+    zero_command = SimpleNamespace(predict=lambda obs, state=None, **_: (np.zeros((len(obs), 2), np.float32), state))
+    for name, policy in (("zero command", zero_command), ("adversarial command", None)):
         stays = []
         for beta in DIRECTIONS:
             base = ViableMarineVectorEnv(len(ks), current=(0.05, float(beta)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections import deque
+from functools import lru_cache
 from typing import Any
 
 import gymnasium as gym
@@ -53,8 +54,6 @@ def _flag(name: str, value) -> bool:
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     raise ValueError(f"{name}={value!r} is not allowed: {name} must be True or False (a bool, not a string)")
-
-_KERNELS: dict[tuple, tuple] = {}
 
 
 class EnvConfig:
@@ -182,19 +181,10 @@ class EnvConfig:
 
     def kernels(self, ops):
         """The step and evaluation kernels of this configuration, built once per process (numba compiles)."""
-        sure_drag = sure_drag_fractions(self.model_uncertainty)
-        key = (ops.name, self.vehicle, self.sensor, self.task, self.dt, self.substeps, self.action_type, self.u_max,
-               self.r_max, self.k_u, self.k_r, self.check_substeps, self.current.delta_max == 0.0,
-               self.goal_tolerance, self.heading_weight, self.autopilot, sure_drag, self.tracking_gains)
-        if key not in _KERNELS:
-            step = make_step_kernel(self.vehicle, self.sensor, dt=self.dt, substeps=self.substeps,
-                                    action_type=self.action_type, u_max=self.u_max, r_max=self.r_max,
-                                    k_u=self.k_u, k_r=self.k_r, check_substeps=self.check_substeps,
-                                    still_water=self.current.delta_max == 0.0, autopilot=self.autopilot,
-                                    sure_drag=sure_drag, tracking_gains=self.tracking_gains, ops=ops)
-            evaluate = make_task_kernel(self.sensor, self.task, self.goal_tolerance, self.heading_weight, ops)
-            _KERNELS[key] = step, evaluate
-        return _KERNELS[key]
+        return _kernels(ops.name, self.vehicle, self.sensor, self.task, self.dt, self.substeps, self.action_type,
+                        self.u_max, self.r_max, self.k_u, self.k_r, self.check_substeps, self.current.delta_max == 0.0,
+                        self.goal_tolerance, self.heading_weight, self.autopilot,
+                        sure_drag_fractions(self.model_uncertainty), self.tracking_gains)
 
     def tracking_error_bound(self) -> tuple[float, float]:
         """The robust autopilot's bound on ``|u - u_ref|``, ``|r - r_ref|`` over the declared uncertainty
@@ -258,6 +248,20 @@ class EnvConfig:
                 raise ValueError(f"action={action!r} is not allowed: every entry must be in [-1, 1]")
             a0, a1 = min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
         return a0, a1, clipped
+
+
+@lru_cache(maxsize=64)
+def _kernels(ops_name: str, vehicle: VehicleParams, sensor: SensorParams, task: TaskParams, dt: float, substeps: int,
+             action_type: str, u_max: float, r_max: float, k_u: float, k_r: float, check_substeps: bool,
+             still_water: bool, goal_tolerance: float, heading_weight: float, autopilot: str,
+             sure_drag: tuple[float, ...], tracking_gains: tuple[float, float]) -> tuple:
+    """:meth:`EnvConfig.kernels`, cached on every parameter the kernels depend on (envs of one configuration
+    share one compilation)."""
+    ops = kernel_ops.named_ops(ops_name)
+    step = make_step_kernel(vehicle, sensor, dt=dt, substeps=substeps, action_type=action_type, u_max=u_max,
+                            r_max=r_max, k_u=k_u, k_r=k_r, check_substeps=check_substeps, still_water=still_water,
+                            autopilot=autopilot, sure_drag=sure_drag, tracking_gains=tracking_gains, ops=ops)
+    return step, make_task_kernel(sensor, task, goal_tolerance, heading_weight, ops)
 
 
 class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):

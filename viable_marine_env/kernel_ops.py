@@ -84,3 +84,13 @@ def compiled_scalar_ops() -> SimpleNamespace | None:
 def best_scalar_ops() -> SimpleNamespace:
     """Compiled scalar math when numba is installed, else pure Python (same equations, same results)."""
     return compiled_scalar_ops() or SCALAR
+
+
+def named_ops(name: str) -> SimpleNamespace:
+    """The namespace of that ``name``: ``"scalar"``, ``"array"`` or ``"numba"`` (the compiled one)."""
+    if name == "numba" and compiled_scalar_ops() is not None:
+        return compiled_scalar_ops()
+    named = {"scalar": SCALAR, "array": ARRAY}
+    if name not in named:
+        raise ValueError(f"name={name!r} is not known: choose 'scalar', 'array' or 'numba' (with numba installed)")
+    return named[name]
