@@ -280,3 +280,23 @@ def test_success_counts_reaching_g_not_ending_there():
         _, _, terminated, truncated, info = env.step(np.array([0.0, 0.0], dtype=np.float32))  # stays put
         done = terminated or truncated
     assert not info["episode_success"] and info["time_to_goal"] == np.inf
+
+
+@pytest.mark.parametrize("ops_name", ["array", "scalar", "numba"])
+def test_the_observed_task_kernel_is_two_evaluations_in_one_call(ops_name):
+    """Under measurement error the env evaluates the true state (K, G) and the estimate (the observation) in
+    one call: the same numbers, to the bit, as two calls of the task kernel."""
+    from viable_marine_env.env import EnvConfig
+    from viable_marine_env.kernel_ops import named_ops
+
+    _, evaluate, evaluate_observed = EnvConfig(current="random").kernels(named_ops(ops_name))
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        true = rng.uniform([-1.5, -1.0, -1.0, -0.3, -0.1, -0.5], [-0.2, 1.0, 1.0, 0.3, 0.1, 0.5])
+        est = true + rng.uniform(-0.05, 0.05, 6)
+        cx, cy = rng.uniform(-0.05, 0.05, 2)
+        obs, cons, max_c, goal_distance, in_goal = evaluate_observed(*true, *est, cx, cy)
+        assert np.array_equal(obs, evaluate(*est, cx, cy)[0])
+        expected = evaluate(*true, cx, cy)
+        assert np.array_equal(cons, expected[1]) and max_c == expected[2] and goal_distance == expected[3]
+        assert in_goal == expected[4]

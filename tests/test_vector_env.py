@@ -84,7 +84,7 @@ def _numpy_reference_step(cfg, S, AP, P, E, steps, goal_before, actions, c_step,
     from viable_marine_env.kernel_ops import ARRAY
     from viable_marine_env.task import OBSERVATION_HIGH
 
-    step, evaluate = cfg.kernels(ARRAY)
+    step, evaluate, _ = cfg.kernels(ARRAY)  # the reference evaluates the estimate by a second call
     n, last = S.shape[1], E.shape[1] - 1
     a = np.clip(actions, -1.0, 1.0)
     now = E[np.arange(n), np.minimum(steps, last)].T

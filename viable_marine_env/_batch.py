@@ -57,7 +57,7 @@ def _make_writer(jit: Callable) -> Callable:
 
 
 @lru_cache(maxsize=32)
-def make_vector_step(step: Callable, evaluate: Callable, jit: Callable) -> Callable:
+def make_vector_step(step: Callable, evaluate: Callable, evaluate_observed: Callable, jit: Callable) -> Callable:
     """Build ``vector_step(A, skip, S, AP, P, E, ACC, CNT, C_step, C_obs, SD, par, flags, obs, cons, thrust,
     estimate, F, B, I) -> int``: one control period of every sub-env, its bookkeeping and its infos.
 
@@ -137,12 +137,14 @@ def make_vector_step(step: Callable, evaluate: Callable, jit: Callable) -> Calla
                 AP[3, i] = 0.0
                 worst_c = np.inf
             x, y, psi, u, v, r = S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i]
-            entries, c, max_c, goal_distance, in_goal = evaluate(x, y, psi, u, v, r, C_obs[0, i], C_obs[1, i])
             e0, e1, e2, e3, e4, e5 = (E[i, k_next, 0], E[i, k_next, 1], E[i, k_next, 2], E[i, k_next, 3],
                                       E[i, k_next, 4], E[i, k_next, 5])
             if finite and (e0 != 0.0 or e1 != 0.0 or e2 != 0.0 or e3 != 0.0 or e4 != 0.0 or e5 != 0.0):
                 # the policy sees the estimate; K, cost and success are the true state's
-                entries = evaluate(x + e0, y + e1, psi + e2, u + e3, v + e4, r + e5, C_obs[0, i], C_obs[1, i])[0]
+                entries, c, max_c, goal_distance, in_goal = evaluate_observed(
+                    x, y, psi, u, v, r, x + e0, y + e1, psi + e2, u + e3, v + e4, r + e5, C_obs[0, i], C_obs[1, i])
+            else:
+                entries, c, max_c, goal_distance, in_goal = evaluate(x, y, psi, u, v, r, C_obs[0, i], C_obs[1, i])
             write(entries, c, obs, cons, i)
             estimate[i, 0], estimate[i, 1], estimate[i, 2] = x + e0, y + e1, psi + e2
             estimate[i, 3], estimate[i, 4], estimate[i, 5] = u + e3, v + e4, r + e5
@@ -206,7 +208,7 @@ def make_vector_step(step: Callable, evaluate: Callable, jit: Callable) -> Calla
 
 
 @lru_cache(maxsize=32)
-def make_restart(evaluate: Callable, first_viable: Callable, jit: Callable) -> Callable:
+def make_restart(evaluate: Callable, evaluate_observed: Callable, first_viable: Callable, jit: Callable) -> Callable:
     """Build ``restart(idx, draws, low, span, margin, fixed_sd, found, new_episode, S, AP, E, ACC, CNT, C, SD,
     tolerance, obs, cons, thrust, estimate, F, B) -> int``.
 
@@ -256,9 +258,11 @@ def make_restart(evaluate: Callable, first_viable: Callable, jit: Callable) -> C
                 AP[1, i] = r + e5
                 AP[2, i] = 0.0
                 AP[3, i] = 0.0
-            entries, c, max_c, goal_distance, in_goal = evaluate(x, y, psi, u, v, r, C[0, i], C[1, i])
             if e0 != 0.0 or e1 != 0.0 or e2 != 0.0 or e3 != 0.0 or e4 != 0.0 or e5 != 0.0:
-                entries = evaluate(x + e0, y + e1, psi + e2, u + e3, v + e4, r + e5, C[0, i], C[1, i])[0]
+                entries, c, max_c, goal_distance, in_goal = evaluate_observed(
+                    x, y, psi, u, v, r, x + e0, y + e1, psi + e2, u + e3, v + e4, r + e5, C[0, i], C[1, i])
+            else:
+                entries, c, max_c, goal_distance, in_goal = evaluate(x, y, psi, u, v, r, C[0, i], C[1, i])
             if new_episode:
                 ACC[A_GOAL, i] = goal_distance
                 ACC[A_MAX_C, i] = max_c

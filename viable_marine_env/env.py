@@ -180,7 +180,8 @@ class EnvConfig:
                 - self.violation_penalty * violation)
 
     def kernels(self, ops):
-        """The step and evaluation kernels of this configuration, built once per process (numba compiles)."""
+        """The step kernel and the task kernels (of a state; of a state observed through an estimate,
+        :func:`~viable_marine_env.task.make_task_kernel`) of this configuration, built once per process."""
         return _kernels(ops.name, self.vehicle, self.sensor, self.task, self.dt, self.substeps, self.action_type,
                         self.u_max, self.r_max, self.k_u, self.k_r, self.check_substeps, self.current.delta_max == 0.0,
                         self.goal_tolerance, self.heading_weight, self.autopilot,
@@ -261,7 +262,8 @@ def _kernels(ops_name: str, vehicle: VehicleParams, sensor: SensorParams, task: 
     step = make_step_kernel(vehicle, sensor, dt=dt, substeps=substeps, action_type=action_type, u_max=u_max,
                             r_max=r_max, k_u=k_u, k_r=k_r, check_substeps=check_substeps, still_water=still_water,
                             autopilot=autopilot, sure_drag=sure_drag, tracking_gains=tracking_gains, ops=ops)
-    return step, make_task_kernel(sensor, task, goal_tolerance, heading_weight, ops)
+    return (step, make_task_kernel(sensor, task, goal_tolerance, heading_weight, ops),
+            make_task_kernel(sensor, task, goal_tolerance, heading_weight, ops, observed=True))
 
 
 class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -388,7 +390,7 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         self._obs_high = OBSERVATION_HIGH
         self.observation_space = spaces.Box(-OBSERVATION_HIGH.astype(np.float32),
                                             OBSERVATION_HIGH.astype(np.float32), dtype=np.float32)
-        self._step_kernel, self._evaluate = self.config.kernels(kernel_ops.best_scalar_ops())
+        self._step_kernel, self._evaluate, self._evaluate_observed = self.config.kernels(kernel_ops.best_scalar_ops())
         self._s: tuple[float, ...] | None = None
         self._renderer = None
         self._trail: deque = deque(maxlen=2000)
@@ -458,9 +460,11 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         self._episode_violations = 0
         self._episode_saturated = 0
         self._time_to_goal = math.inf
-        obs, cons, max_c, self._goal_distance, in_goal = self._evaluate(*self._s, self._cx, self._cy)
-        if self._errors is not None:
-            obs = self._evaluate(*estimate, self._cx, self._cy)[0]
+        if self._errors is None:
+            obs, cons, max_c, self._goal_distance, in_goal = self._evaluate(*self._s, self._cx, self._cy)
+        else:  # the policy sees the estimate; K and G are the true state's
+            obs, cons, max_c, self._goal_distance, in_goal = self._evaluate_observed(*self._s, *estimate, self._cx,
+                                                                                     self._cy)
         self._episode_max_c = max_c
         if in_goal:
             self._time_to_goal = 0.0
@@ -487,10 +491,11 @@ class ViableMarineEnv(gym.Env[np.ndarray, np.ndarray]):
         info_current = (self._current_speed, self._current_direction)
         if cfg.current.time_varying:  # the observation's velocity over ground sees the current from now on
             self._advance_current()
-        obs, cons, max_c, goal_distance, in_goal = self._evaluate(*s, self._cx, self._cy)
         estimate = self._estimate()
-        if self._errors is not None:  # the policy sees the estimate; K, cost and success are the true state's
-            obs = self._evaluate(*estimate, self._cx, self._cy)[0]
+        if self._errors is None:
+            obs, cons, max_c, goal_distance, in_goal = self._evaluate(*s, self._cx, self._cy)
+        else:  # the policy sees the estimate; K, cost and success are the true state's
+            obs, cons, max_c, goal_distance, in_goal = self._evaluate_observed(*s, *estimate, self._cx, self._cy)
 
         violation = worst_c > VIOLATION_TOLERANCE
         cost = 1.0 if violation else 0.0

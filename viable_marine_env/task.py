@@ -42,12 +42,16 @@ OBSERVATION_HIGH = np.array([_HIGH[name] for name in OBSERVATION_NAMES], dtype=n
 
 
 def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: float, heading_weight: float,
-                     ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
+                     ops=kernel_ops.ARRAY, observed: bool = False) -> Callable[..., tuple]:
     """Build ``evaluate(x, y, psi, u, v, r, cx, cy) -> (obs_entries, c, max_c, goal_distance, in_goal)``.
 
     ``goal_distance`` (the distance to the arc of C in K plus ``heading_weight |heading_error|``)
     is the potential of the progress reward; ``obs_entries`` is the tuple of
     :data:`OBSERVATION_NAMES` before clipping.
+
+    With ``observed=True``: ``evaluate(x, y, psi, u, v, r, ex, ey, epsi, eu, ev, er, cx, cy)``, the same
+    outputs with ``obs_entries`` of the estimate ``(ex, ..., er)`` and the rest of the true state (what
+    an env under measurement error needs, in one call: the estimate's goal distance is not computed).
     """
     constraint_values = make_constraint_kernel(sensor, ops)
     sincos, atan2, hypot, wrap, maximum, clip = ops.sincos, ops.atan2, ops.hypot, ops.wrap, ops.maximum, ops.clip
@@ -55,22 +59,44 @@ def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: flo
     d, heading_tolerance = task.d, task.heading_tolerance
     arc = sensor.psi_max
 
-    def evaluate(x, y, psi, u, v, r, cx, cy):
+    @ops.jit
+    def entries(x, y, psi, u, v, r, cx, cy, cons, range_error, heading_error):
+        """The observation's entries of a state whose constraints, range and heading errors are known."""
         s, c = sincos(psi)
+        c1, c2, c3, c4, c5 = cons
+        return (x, y, s, c, x - x_d, y - y_d, range_error, heading_error, u, v, r,
+                u * c - v * s + cx, u * s + v * c + cy, c1, c2, c3, c4, c5)
+
+    @ops.jit
+    def pose_errors(x, y, psi):
+        """Range error to C, heading error to the line of sight, and the bearing of the pose."""
+        bearing = atan2(-y, -x)
+        return hypot(x, y) - d, wrap(psi - bearing), bearing
+
+    @ops.jit
+    def assess(x, y, psi):
+        """The pose's constraints, worst constraint, range and heading errors, goal distance and goal flag."""
         cons = constraint_values(x, y, psi)
         c1, c2, c3, c4, c5 = cons
         max_c = maximum(maximum(maximum(c1, c2), maximum(c3, c4)), c5)
-        range_error = hypot(x, y) - d
-        bearing = atan2(-y, -x)
-        heading_error = wrap(psi - bearing)
+        range_error, heading_error, bearing = pose_errors(x, y, psi)
         s_arc, c_arc = sincos(clip(bearing, -arc, arc))  # the nearest point of the arc of C inside K
         goal_distance = hypot(x + d * c_arc, y + d * s_arc) + heading_weight * abs(heading_error)
         in_goal = (abs(range_error) <= goal_tolerance) & (abs(heading_error) <= heading_tolerance)
-        obs = (x, y, s, c, x - x_d, y - y_d, range_error, heading_error, u, v, r,
-               u * c - v * s + cx, u * s + v * c + cy, c1, c2, c3, c4, c5)
+        return cons, max_c, range_error, heading_error, goal_distance, in_goal
+
+    def evaluate(x, y, psi, u, v, r, cx, cy):
+        cons, max_c, range_error, heading_error, goal_distance, in_goal = assess(x, y, psi)
+        obs = entries(x, y, psi, u, v, r, cx, cy, cons, range_error, heading_error)
         return obs, cons, max_c, goal_distance, in_goal
 
-    return ops.jit(evaluate)
+    def evaluate_observed(x, y, psi, u, v, r, ex, ey, epsi, eu, ev, er, cx, cy):
+        cons, max_c, _, _, goal_distance, in_goal = assess(x, y, psi)
+        range_error, heading_error, _ = pose_errors(ex, ey, epsi)
+        obs = entries(ex, ey, epsi, eu, ev, er, cx, cy, constraint_values(ex, ey, epsi), range_error, heading_error)
+        return obs, cons, max_c, goal_distance, in_goal
+
+    return ops.jit(evaluate_observed if observed else evaluate)
 
 
 def decode_observation(obs) -> dict[str, np.ndarray]:

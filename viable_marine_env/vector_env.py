@@ -82,9 +82,9 @@ class ViableMarineVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         ops = kernel_ops.best_scalar_ops()  # numba; plain Python with VIABLE_MARINE_JIT=0 (same loops)
-        step_kernel, evaluate = cfg.kernels(ops)
-        self._kernel = make_vector_step(step_kernel, evaluate, ops.jit)
-        self._restart = make_restart(evaluate, first_viable_kernel(cfg.sensor), ops.jit)
+        step_kernel, evaluate, evaluate_observed = cfg.kernels(ops)
+        self._kernel = make_vector_step(step_kernel, evaluate, evaluate_observed, ops.jit)
+        self._restart = make_restart(evaluate, evaluate_observed, first_viable_kernel(cfg.sensor), ops.jit)
         self._par = np.array([cfg.progress_weight, cfg.dt, cfg.goal_bonus, cfg.time_penalty, cfg.effort_weight,
                               cfg.violation_penalty, VIOLATION_TOLERANCE], dtype=np.float64)
         self._flags = np.array([cfg.terminate_on_violation, cfg.terminate_on_success, cfg.max_episode_steps,
