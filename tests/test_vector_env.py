@@ -9,9 +9,6 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import viable_marine_env  # noqa: F401
 from viable_marine_env import ViableMarineVectorEnv
-from viable_marine_env.kernel_ops import compiled_scalar_ops
-
-ACCELERATIONS = [False] + ([True] if compiled_scalar_ops() is not None else [])
 
 
 def _compare_infos(info_vec, info_sync, where):
@@ -29,17 +26,16 @@ def _compare_infos(info_vec, info_sync, where):
             np.testing.assert_allclose(value.astype(float), expected.astype(float), atol=1e-9, err_msg=str((where, key)))
 
 
-@pytest.mark.parametrize("accelerate", ACCELERATIONS)
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize("num_envs, kwargs", [(6, {"horizon": 3.0}), (5, {"current": "random", "horizon": 4.0}),
                                               (4, {"uncertainty": "realistic", "horizon": 3.0}),
                                               (3, {"plant": "random", "measurement_error": MeasurementError(kind="bias"),
                                                    "horizon": 2.0}),
                                                (1, {"horizon": 1.0}), (4, {"action_type": "thrust", "horizon": 2.0})])
-def test_vector_env_equals_n_single_envs(accelerate, mode, num_envs, kwargs):
+def test_vector_env_equals_n_single_envs(mode, num_envs, kwargs):
     """Same seeds and actions: states to 1e-9, and the same rewards, flags and infos as SyncVectorEnv."""
     vec = gym.make_vec("ViableMarine-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
-                       autoreset_mode=mode, accelerate=accelerate, **kwargs)
+                       autoreset_mode=mode, **kwargs)
     assert isinstance(vec.unwrapped, ViableMarineVectorEnv)
     sync = SyncVectorEnv([lambda: gym.make("ViableMarine-v0", **kwargs) for _ in range(num_envs)], autoreset_mode=mode)
     obs_v, info_v = vec.reset(seed=11)
@@ -81,18 +77,57 @@ def test_spaces_metadata_and_bad_input():
         ViableMarineVectorEnv(0)
 
 
-def test_numpy_and_compiled_paths_agree():
-    if len(ACCELERATIONS) < 2:
-        pytest.skip("numba is not installed")
-    a = ViableMarineVectorEnv(64, accelerate=False, current="random")
-    b = ViableMarineVectorEnv(64, accelerate=True, current="random")
-    a.reset(seed=4), b.reset(seed=4)
+def _numpy_reference_step(cfg, S, AP, P, E, steps, goal_before, actions, c_step, c_obs):
+    """The vector env's step written with numpy: the env's kernels on arrays (``kernel_ops.ARRAY``), the
+    reference of the compiled loop (``viable_marine_env._batch``) for sub-envs that do not restart."""
+    from viable_marine_env.env import VIOLATION_TOLERANCE
+    from viable_marine_env.kernel_ops import ARRAY
+    from viable_marine_env.task import OBSERVATION_HIGH
+
+    step, evaluate, _ = cfg.kernels(ARRAY)  # the reference evaluates the estimate by a second call
+    n, last = S.shape[1], E.shape[1] - 1
+    a = np.clip(actions, -1.0, 1.0)
+    now = E[np.arange(n), np.minimum(steps, last)].T
+    after = E[np.arange(n), np.minimum(steps + 1, last)].T
+    s, ap, f_p, f_st, saturated, worst_c = step(*S, a[:, 0], a[:, 1], *c_step, *AP, *now[3:], *P)
+    s = np.stack(s)
+    entries, cons, _, goal_distance, in_goal = evaluate(*s, *c_obs)
+    if last > 0:  # the policy observes the estimate
+        entries = evaluate(*(s + after), *c_obs)[0]
+    obs = np.clip(np.stack(entries, axis=-1), -OBSERVATION_HIGH, OBSERVATION_HIGH).astype(np.float32)
+    violation = worst_c > VIOLATION_TOLERANCE
+    reward = cfg.reward(goal_before, goal_distance, in_goal, a[:, 0], a[:, 1], violation)
+    thrust = np.stack(np.broadcast_arrays(f_p, f_st), axis=1)
+    return {"state": s, "autopilot": np.stack(np.broadcast_arrays(*ap)), "obs": obs, "cons": np.stack(cons, axis=1),
+            "max_constraint": worst_c, "reward": reward, "thrust": thrust, "estimate": (s + after).T,
+            "saturated": np.broadcast_to(saturated, (n,)), "goal_distance": goal_distance}
+
+
+@pytest.mark.parametrize("kwargs", [{"current": "random"}, {"uncertainty": "realistic"},
+                                    {"action_type": "thrust", "current": (0.04, 3.0)}])
+def test_compiled_step_equals_the_numpy_reference(kwargs):
+    """Every step of the compiled loop against the same kernels run on numpy arrays, from the same state."""
+    env = ViableMarineVectorEnv(64, terminate_on_violation=False, horizon=1000.0, **kwargs)
+    env.reset(seed=4)
     rng = np.random.default_rng(1)
-    for _ in range(100):
-        actions = rng.uniform(-1, 1, (64, 2))
-        ra, rb = a.step(actions), b.step(actions)
-        np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(ra[1], rb[1], atol=1e-10)
+    for _ in range(60):
+        actions = rng.uniform(-1.2, 1.2, (64, 2))
+        before = [v.copy() for v in (env._S, env._AP, env._P, env._E, env._CNT[0], env._ACC[0], env._C)]
+        obs, reward, terminated, truncated, info = env.step(actions)
+        ref = _numpy_reference_step(env.config, *before[:6], actions, before[6], env._C)
+        assert not (terminated | truncated).any()
+        # the numpy kernels take sin and cos through one tan (a few ulps off math.sin, math.cos)
+        np.testing.assert_allclose(env._S, ref["state"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(env._AP, ref["autopilot"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(obs, ref["obs"], rtol=0, atol=2e-6)  # float32: one ulp at 5
+        np.testing.assert_allclose(reward, ref["reward"], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(info["constraints"], ref["cons"], rtol=1e-9, atol=1e-12)  # 1/cos near pi/2 amplifies the ulps
+        np.testing.assert_allclose(info["max_constraint"], ref["max_constraint"], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(info["thrust"], ref["thrust"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(info["state_estimate"], ref["estimate"], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(info["saturated"], ref["saturated"])
+        np.testing.assert_array_equal(info["action_clipped"], np.any(np.abs(actions) > 1.0, axis=1))
+        np.testing.assert_allclose(env._ACC[0], ref["goal_distance"], rtol=0, atol=1e-12)
 
 
 def test_autoreset_disabled_with_a_reset_mask():
@@ -139,3 +174,24 @@ def test_sb3_adapter_trains_ppo_and_reports_episodes():
         finished += [i for i, d in zip(infos, done) if d]
     assert finished and all("terminal_observation" in i and "episode" in i for i in finished)
     assert all(i["TimeLimit.truncated"] for i in finished if i["episode_cost"] == 0)
+
+
+def test_initial_states_are_the_single_envs_bit_for_bit():
+    """The restart loop tests each sub-env's own candidates (drawn by its generator in one call): the same
+    states as the single env's rejection sampling, to the bit, at reset and at every autoreset."""
+    from viable_marine_env import ViableMarineEnv
+
+    n = 8
+    vec = ViableMarineVectorEnv(n, horizon=0.05)  # every episode is one step: the next step restarts it
+    singles = [ViableMarineEnv(horizon=0.05) for _ in range(n)]
+    vec.reset(seed=3)
+    for i, env in enumerate(singles):
+        env.reset(seed=3 + i)
+    for _ in range(5):
+        np.testing.assert_array_equal(vec.state, np.array([env.state for env in singles]))
+        vec.step(np.zeros((n, 2)))
+        _, _, _, truncated, _ = vec.step(np.zeros((n, 2)))  # NEXT_STEP: the autoreset
+        assert not truncated.any()
+        for env in singles:
+            env.step(np.zeros(2))
+            env.reset()
