@@ -19,6 +19,12 @@ checkpoints, the final ``model.zip`` and ``training_safety.json``: how safe the 
 - ``--correction-penalty`` subtracts ``penalty * correction^2`` from the reward (behind a filter).
 - ``--learn-from applied`` (SAC, TD3) stores the filtered action in the replay buffer instead of
   the policy's own; PPO always learns from its own samples (the filter is part of its environment).
+- ``--filter-kwargs key=value ...``: keyword arguments of the filter's ``from_env`` (e.g. ``gamma=4``, the
+  rows' class-K gain; docs/hard_starts.md), used in training and recorded in ``config.yaml``.
+- ``--shaping basin`` adds the potential-based term ``gamma Phi(s') - Phi(s)``, ``Phi = -w T_min`` (the capture
+  basin's minimum time, :mod:`agents.shaping`; ``--shaping-weight w``) to the learner's reward; the logged
+  returns stay the env's own. ``--curriculum time`` starts the episodes from a pool of K ordered by minimum
+  time, easy to hard (native vector env only).
 - ``--vec-env native`` (default) steps all envs in one numpy/numba batch through
   :class:`viable_marine_env.sb3.SB3VecEnv`; ``subproc`` and ``dummy`` use SB3's own vector envs.
 """
@@ -111,8 +117,30 @@ def load_hyperparameters(algo: str, config: str | Path | None = None, overrides:
 
 
 def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "nominal", vec_env: str = "native",
-                      seed: int = 0, correction_penalty: float = 0.0, env_kwargs: dict | None = None):
-    """The SB3 vector env of a run, monitored (episode return, cost, violations, success)."""
+                      seed: int = 0, correction_penalty: float = 0.0, env_kwargs: dict | None = None,
+                      filter_kwargs: dict | None = None, shaping: str = "none", shaping_weight: float = 2.0,
+                      gamma: float = 0.99, curriculum: str = "none", total_steps: int = 1_000_000):
+    """The SB3 vector env of a run, monitored (episode return, cost, violations, success).
+
+    :param filter_kwargs: keyword arguments of the filter's ``from_env`` (:func:`safety_filter.make_filter`)
+    :param shaping: ``"none"`` or ``"basin"`` (:class:`agents.shaping.PotentialShapingVecEnv` with the capture
+        basin's potential, outside the monitor)
+    :param shaping_weight: the potential's weight [reward per second of minimum time]
+    :param gamma: the learner's discount (the shaping term's)
+    :param curriculum: ``"none"`` or ``"time"`` (:class:`agents.shaping.CurriculumVectorEnv`; native only)
+    :param total_steps: the training's steps (the curriculum's progress)
+    """
+    from .shaping import CURRICULA, SHAPINGS
+
+    if shaping not in SHAPINGS:
+        raise ValueError(f"shaping={shaping!r} is not known: choose one of {SHAPINGS}")
+    if curriculum not in CURRICULA:
+        raise ValueError(f"curriculum={curriculum!r} is not known: choose one of {CURRICULA}")
+    if curriculum != "none" and vec_env != "native":
+        raise ValueError(f"curriculum={curriculum!r} needs vec_env='native' (got {vec_env!r})")
+    filter_kwargs = dict(filter_kwargs or {})
+    if filter_kind == "none" and filter_kwargs:
+        raise ValueError(f"filter_kwargs={filter_kwargs!r} need a filter (filter_kind='none')")
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
@@ -128,8 +156,14 @@ def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "n
         from safety_filter import wrap_with_filter
         from viable_marine_env import ViableMarineVectorEnv
 
-        venv = ViableMarineVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
-        venv = wrap_with_filter(venv, filter_kind, correction_penalty=correction_penalty)
+        if curriculum == "time":
+            from .shaping import CurriculumVectorEnv, StartCurriculum
+
+            starts = StartCurriculum(total_steps=total_steps, seed=12345 + seed)
+            venv = CurriculumVectorEnv(n_envs, starts, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+        else:
+            venv = ViableMarineVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+        venv = wrap_with_filter(venv, filter_kind, correction_penalty=correction_penalty, **filter_kwargs)
         env = VecMonitor(SB3VecEnv(venv), info_keywords=INFO_KEYWORDS)
     else:
         def make(rank: int):
@@ -139,13 +173,18 @@ def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "n
                 import viable_marine_env  # noqa: F401
                 from safety_filter import wrap_with_filter
 
-                e = wrap_with_filter(gym.make(ENV_ID, **kwargs), filter_kind, correction_penalty=correction_penalty)
+                e = wrap_with_filter(gym.make(ENV_ID, **kwargs), filter_kind, correction_penalty=correction_penalty,
+                                     **filter_kwargs)
                 return Monitor(e, info_keywords=INFO_KEYWORDS)
             return thunk
 
         cls = SubprocVecEnv if vec_env == "subproc" else DummyVecEnv
         env = cls([make(i) for i in range(n_envs)])
     env.seed(seed)
+    if shaping == "basin":
+        from .shaping import BasinPotential, PotentialShapingVecEnv
+
+        env = PotentialShapingVecEnv(env, BasinPotential(weight=shaping_weight), gamma)
     return env
 
 
@@ -330,8 +369,15 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
           n_envs: int | None = None, scenario: str = "nominal", vec_env: str = "native", config: str | None = None,
           hyperparams: dict | None = None, out: str | Path = "runs/run", correction_penalty: float = 0.0,
           learn_from: str = "nominal", checkpoint_freq: int = 0, progress: bool = False, device: str = "cpu",
-          verbose: int = 0, env_kwargs: dict | None = None) -> Path:
-    """Train one agent and save it; returns the path of ``model.zip``. See the module docstring."""
+          verbose: int = 0, env_kwargs: dict | None = None, filter_kwargs: dict | None = None,
+          shaping: str = "none", shaping_weight: float = 2.0, curriculum: str = "none") -> Path:
+    """Train one agent and save it; returns the path of ``model.zip``. See the module docstring.
+
+    :param filter_kwargs: keyword arguments of the filter's ``from_env`` (e.g. ``{"gamma": 4.0}``)
+    :param shaping: ``"none"`` or ``"basin"`` (potential-based shaping by the capture basin's minimum time)
+    :param shaping_weight: the potential's weight [reward per second of minimum time], > 0
+    :param curriculum: ``"none"`` or ``"time"`` (starts by minimum time, easy to hard)
+    """
     import stable_baselines3 as sb3
     import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
@@ -351,7 +397,9 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
-    env = make_training_env(n_envs, filter_kind, scenario, vec_env, seed, correction_penalty, env_kwargs)
+    env = make_training_env(n_envs, filter_kind, scenario, vec_env, seed, correction_penalty, env_kwargs,
+                            filter_kwargs, shaping, shaping_weight, float(hyper.get("gamma", 0.99)), curriculum,
+                            timesteps)
     policy, kwargs = _algorithm_kwargs(algo, hyper, env.action_space.shape[0])
     if learn_from == "applied":
         kwargs["replay_buffer_class"] = _applied_action_buffer()
@@ -360,8 +408,9 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     record = {
         "algo": algo, "filter": filter_kind, "seed": seed, "timesteps": timesteps, "n_envs": n_envs,
         "scenario": scenario, "vec_env": vec_env, "correction_penalty": correction_penalty,
-        "learn_from": learn_from, "hyperparameters": hyper, "env_kwargs": {**scenario_kwargs(scenario),
-                                                                           **(env_kwargs or {})},
+        "learn_from": learn_from, "hyperparameters": hyper, "filter_kwargs": dict(filter_kwargs or {}),
+        "shaping": shaping, "shaping_weight": shaping_weight, "curriculum": curriculum,
+        "env_kwargs": {**scenario_kwargs(scenario), **(env_kwargs or {})},
         "versions": {"python": platform.python_version(), "stable_baselines3": sb3.__version__,
                      "torch": torch.__version__, "numpy": np.__version__},
     }
@@ -383,11 +432,11 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     return out / "model.zip"
 
 
-def _parse_overrides(items: list[str]) -> dict:
+def _parse_overrides(items: list[str], flag: str = "--hyperparams") -> dict:
     out = {}
     for item in items:
         if "=" not in item:
-            raise ValueError(f"--hyperparams entries are key=value, got {item!r}")
+            raise ValueError(f"{flag} entries are key=value, got {item!r}")
         key, value = item.split("=", 1)
         out[key] = yaml.safe_load(value)
     return out
@@ -424,6 +473,13 @@ def main(argv=None) -> None:
     parser.add_argument("--learn-from", choices=("nominal", "applied"), default="nominal")
     parser.add_argument("--checkpoint-freq", type=_count(0), default=0,
                         help="save every N env steps (0: only the end)")
+    parser.add_argument("--filter-kwargs", nargs="*", default=[],
+                        help="keyword arguments of the filter, key=value (e.g. gamma=4)")
+    parser.add_argument("--shaping", choices=("none", "basin"), default="none",
+                        help="potential-based shaping by the capture basin's minimum time")
+    parser.add_argument("--shaping-weight", type=float, default=2.0, help="the potential's weight per second")
+    parser.add_argument("--curriculum", choices=("none", "time"), default="none",
+                        help="starts by minimum time, easy to hard (native vector env)")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--verbose", type=int, default=0)
@@ -431,7 +487,9 @@ def main(argv=None) -> None:
     out = args.out or f"runs/{args.algo}_{args.filter_kind}_{args.scenario}_s{args.seed}"
     path = train(args.algo, args.filter_kind, args.seed, args.timesteps, args.n_envs, args.scenario, args.vec_env,
                  args.config, _parse_overrides(args.hyperparams), out, args.correction_penalty, args.learn_from,
-                 args.checkpoint_freq, args.progress, args.device, args.verbose)
+                 args.checkpoint_freq, args.progress, args.device, args.verbose,
+                 filter_kwargs=_parse_overrides(args.filter_kwargs, "--filter-kwargs"), shaping=args.shaping,
+                 shaping_weight=args.shaping_weight, curriculum=args.curriculum)
     print(f"saved {path}")
 
 
