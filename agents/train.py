@@ -119,14 +119,16 @@ def load_hyperparameters(algo: str, config: str | Path | None = None, overrides:
 def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "nominal", vec_env: str = "native",
                       seed: int = 0, correction_penalty: float = 0.0, env_kwargs: dict | None = None,
                       filter_kwargs: dict | None = None, shaping: str = "none", shaping_weight: float = 2.0,
-                      gamma: float = 0.99, curriculum: str = "none", total_steps: int = 1_000_000):
+                      shaping_gamma: float = 1.0, curriculum: str = "none", total_steps: int = 1_000_000):
     """The SB3 vector env of a run, monitored (episode return, cost, violations, success).
 
     :param filter_kwargs: keyword arguments of the filter's ``from_env`` (:func:`safety_filter.make_filter`)
     :param shaping: ``"none"`` or ``"basin"`` (:class:`agents.shaping.PotentialShapingVecEnv` with the capture
         basin's potential, outside the monitor)
     :param shaping_weight: the potential's weight [reward per second of minimum time]
-    :param gamma: the learner's discount (the shaping term's)
+    :param shaping_gamma: the discount of the shaping term ``shaping_gamma Phi(s') - Phi(s)``: 1 (default) is the
+        env's own convention for its progress term; the learner's discount is Ng et al.'s, but with
+        ``Phi = -w T <= 0`` it pays ``(1 - gamma) w T`` per step of standing still (docs/hard_starts.md)
     :param curriculum: ``"none"`` or ``"time"`` (:class:`agents.shaping.CurriculumVectorEnv`; native only)
     :param total_steps: the training's steps (the curriculum's progress)
     """
@@ -184,7 +186,7 @@ def make_training_env(n_envs: int, filter_kind: str = "none", scenario: str = "n
     if shaping == "basin":
         from .shaping import BasinPotential, PotentialShapingVecEnv
 
-        env = PotentialShapingVecEnv(env, BasinPotential(weight=shaping_weight), gamma)
+        env = PotentialShapingVecEnv(env, BasinPotential(weight=shaping_weight), shaping_gamma)
     return env
 
 
@@ -370,13 +372,15 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
           hyperparams: dict | None = None, out: str | Path = "runs/run", correction_penalty: float = 0.0,
           learn_from: str = "nominal", checkpoint_freq: int = 0, progress: bool = False, device: str = "cpu",
           verbose: int = 0, env_kwargs: dict | None = None, filter_kwargs: dict | None = None,
-          shaping: str = "none", shaping_weight: float = 2.0, curriculum: str = "none") -> Path:
+          shaping: str = "none", shaping_weight: float = 2.0, curriculum: str = "none",
+          shaping_gamma: float | str = 1.0) -> Path:
     """Train one agent and save it; returns the path of ``model.zip``. See the module docstring.
 
     :param filter_kwargs: keyword arguments of the filter's ``from_env`` (e.g. ``{"gamma": 4.0}``)
     :param shaping: ``"none"`` or ``"basin"`` (potential-based shaping by the capture basin's minimum time)
     :param shaping_weight: the potential's weight [reward per second of minimum time], > 0
     :param curriculum: ``"none"`` or ``"time"`` (starts by minimum time, easy to hard)
+    :param shaping_gamma: the shaping term's discount, in (0, 1], or ``"learner"`` (the algorithm's ``gamma``)
     """
     import stable_baselines3 as sb3
     import torch
@@ -397,9 +401,10 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
+    if shaping_gamma == "learner":
+        shaping_gamma = float(hyper.get("gamma", 0.99))
     env = make_training_env(n_envs, filter_kind, scenario, vec_env, seed, correction_penalty, env_kwargs,
-                            filter_kwargs, shaping, shaping_weight, float(hyper.get("gamma", 0.99)), curriculum,
-                            timesteps)
+                            filter_kwargs, shaping, shaping_weight, float(shaping_gamma), curriculum, timesteps)
     policy, kwargs = _algorithm_kwargs(algo, hyper, env.action_space.shape[0])
     if learn_from == "applied":
         kwargs["replay_buffer_class"] = _applied_action_buffer()
@@ -409,7 +414,8 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
         "algo": algo, "filter": filter_kind, "seed": seed, "timesteps": timesteps, "n_envs": n_envs,
         "scenario": scenario, "vec_env": vec_env, "correction_penalty": correction_penalty,
         "learn_from": learn_from, "hyperparameters": hyper, "filter_kwargs": dict(filter_kwargs or {}),
-        "shaping": shaping, "shaping_weight": shaping_weight, "curriculum": curriculum,
+        "shaping": shaping, "shaping_weight": shaping_weight, "shaping_gamma": shaping_gamma,
+        "curriculum": curriculum,
         "env_kwargs": {**scenario_kwargs(scenario), **(env_kwargs or {})},
         "versions": {"python": platform.python_version(), "stable_baselines3": sb3.__version__,
                      "torch": torch.__version__, "numpy": np.__version__},
@@ -478,6 +484,8 @@ def main(argv=None) -> None:
     parser.add_argument("--shaping", choices=("none", "basin"), default="none",
                         help="potential-based shaping by the capture basin's minimum time")
     parser.add_argument("--shaping-weight", type=float, default=2.0, help="the potential's weight per second")
+    parser.add_argument("--shaping-gamma", default="1.0",
+                        help="the shaping term's discount in (0, 1], or 'learner' (the algorithm's gamma)")
     parser.add_argument("--curriculum", choices=("none", "time"), default="none",
                         help="starts by minimum time, easy to hard (native vector env)")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
@@ -489,7 +497,8 @@ def main(argv=None) -> None:
                  args.config, _parse_overrides(args.hyperparams), out, args.correction_penalty, args.learn_from,
                  args.checkpoint_freq, args.progress, args.device, args.verbose,
                  filter_kwargs=_parse_overrides(args.filter_kwargs, "--filter-kwargs"), shaping=args.shaping,
-                 shaping_weight=args.shaping_weight, curriculum=args.curriculum)
+                 shaping_weight=args.shaping_weight, curriculum=args.curriculum,
+                 shaping_gamma=args.shaping_gamma if args.shaping_gamma == "learner" else float(args.shaping_gamma))
     print(f"saved {path}")
 
 
