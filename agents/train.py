@@ -373,7 +373,8 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
           learn_from: str = "nominal", checkpoint_freq: int = 0, progress: bool = False, device: str = "cpu",
           verbose: int = 0, env_kwargs: dict | None = None, filter_kwargs: dict | None = None,
           shaping: str = "none", shaping_weight: float = 2.0, curriculum: str = "none",
-          shaping_gamma: float | str = 1.0) -> Path:
+          shaping_gamma: float | str = 1.0, init_from: str | Path | None = None,
+          init_log_std: float | None = None) -> Path:
     """Train one agent and save it; returns the path of ``model.zip``. See the module docstring.
 
     :param filter_kwargs: keyword arguments of the filter's ``from_env`` (e.g. ``{"gamma": 4.0}``)
@@ -381,6 +382,9 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
     :param shaping_weight: the potential's weight [reward per second of minimum time], > 0
     :param curriculum: ``"none"`` or ``"time"`` (starts by minimum time, easy to hard)
     :param shaping_gamma: the shaping term's discount, in (0, 1], or ``"learner"`` (the algorithm's ``gamma``)
+    :param init_from: a saved model of the same algorithm and network whose policy weights the run starts from
+        (e.g. ``agents.imitation``'s distilled policy, for fine-tuning)
+    :param init_log_std: set the Gaussian policy's log standard deviation at the start (on-policy algorithms)
     """
     import stable_baselines3 as sb3
     import torch
@@ -410,12 +414,22 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
         kwargs["replay_buffer_class"] = _applied_action_buffer()
     cls = algorithm_class(algo)
     model = cls(policy, env, seed=seed, device=device, verbose=verbose, tensorboard_log=str(out / "tb"), **kwargs)
+    if init_from is not None:
+        if not Path(init_from).is_file():
+            raise FileNotFoundError(f"init_from={str(init_from)!r} does not exist")
+        model.policy.load_state_dict(cls.load(init_from, device=device).policy.state_dict())
+    if init_log_std is not None:
+        if algo not in ON_POLICY or not np.isfinite(init_log_std):
+            raise ValueError(f"init_log_std={init_log_std!r} is not allowed: a finite number, on-policy algorithms only")
+        with torch.no_grad():
+            model.policy.log_std.fill_(float(init_log_std))
     record = {
         "algo": algo, "filter": filter_kind, "seed": seed, "timesteps": timesteps, "n_envs": n_envs,
         "scenario": scenario, "vec_env": vec_env, "correction_penalty": correction_penalty,
         "learn_from": learn_from, "hyperparameters": hyper, "filter_kwargs": dict(filter_kwargs or {}),
         "shaping": shaping, "shaping_weight": shaping_weight, "shaping_gamma": shaping_gamma,
-        "curriculum": curriculum,
+        "curriculum": curriculum, "init_from": None if init_from is None else str(init_from),
+        "init_log_std": init_log_std,
         "env_kwargs": {**scenario_kwargs(scenario), **(env_kwargs or {})},
         "versions": {"python": platform.python_version(), "stable_baselines3": sb3.__version__,
                      "torch": torch.__version__, "numpy": np.__version__},
@@ -488,6 +502,8 @@ def main(argv=None) -> None:
                         help="the shaping term's discount in (0, 1], or 'learner' (the algorithm's gamma)")
     parser.add_argument("--curriculum", choices=("none", "time"), default="none",
                         help="starts by minimum time, easy to hard (native vector env)")
+    parser.add_argument("--init-from", default=None, help="a saved model whose policy weights the run starts from")
+    parser.add_argument("--init-log-std", type=float, default=None, help="the policy's log std at the start")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--verbose", type=int, default=0)
@@ -498,7 +514,8 @@ def main(argv=None) -> None:
                  args.checkpoint_freq, args.progress, args.device, args.verbose,
                  filter_kwargs=_parse_overrides(args.filter_kwargs, "--filter-kwargs"), shaping=args.shaping,
                  shaping_weight=args.shaping_weight, curriculum=args.curriculum,
-                 shaping_gamma=args.shaping_gamma if args.shaping_gamma == "learner" else float(args.shaping_gamma))
+                 shaping_gamma=args.shaping_gamma if args.shaping_gamma == "learner" else float(args.shaping_gamma),
+                 init_from=args.init_from, init_log_std=args.init_log_std)
     print(f"saved {path}")
 
 

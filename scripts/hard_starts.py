@@ -49,6 +49,10 @@ CANDIDATES: dict[str, tuple[str, str, dict[str, Any]]] = {
     # not PPO's updates: the PPO network fitted to the basin's policy behind the filter (agents.imitation)
     "bc_qpg4": ("PPO network distilled from the basin's policy (DAgger) behind the QP filter gamma=4", "qp gamma=4",
                 {"imitation": {"iterations": 8, "episodes": 128, "epochs": 8}}),
+    # PPO's updates from the distilled weights (std 0.2), with the basin shaping, at a lower learning rate
+    "bc_qpg4_ppo_shaped": ("PPO fine-tuned from the distilled network behind the QP filter gamma=4, basin shaping",
+                           "qp gamma=4", {"shaping": "basin", "init_from": "bc_qpg4", "init_log_std": -1.6,
+                                          "hyperparams": {"learning_rate": 1e-4, "ent_coef": 0.0}}),
 }
 HARD_ANGLE = 55.0  # deg: the starts of the last polar-angle bin
 
@@ -70,6 +74,8 @@ def train_candidate(out: Path, name: str, timesteps: int, seed: int = 0) -> Path
         from agents.imitation import distill_basin_policy
 
         return distill_basin_policy(run, FILTER_CONFIGS[flt], seed=seed, **kwargs["imitation"])
+    if "init_from" in kwargs:  # a run of this table: trained first
+        kwargs = {**kwargs, "init_from": train_candidate(out, kwargs["init_from"], timesteps, seed)}
     return train("ppo", "qp", seed=seed, timesteps=timesteps, out=run, filter_kwargs=FILTER_CONFIGS[flt], **kwargs)
 
 
@@ -242,11 +248,14 @@ def diagnose(out: Path, starts: np.ndarray) -> dict[str, Any]:
 
 
 def monte_carlo(episodes: int, seed: int = 7) -> list[dict[str, Any]]:
-    """``agents.campaign.run_cell`` for each filter configuration, command source and current."""
+    """``agents.campaign.run_cell`` for each filter configuration but the default one (its campaign is
+    ``results/filter_mc``), command source and current."""
     from agents.campaign import COMMANDS, run_cell
 
     rows = []
     for flt, kwargs in FILTER_CONFIGS.items():
+        if not kwargs:
+            continue
         for current in (None, "drifting"):
             for commands in COMMANDS:
                 t = time.perf_counter()

@@ -117,3 +117,44 @@ def test_a_few_hundred_steps_with_shaping_curriculum_and_filter_gain(tmp_path):
     assert config["shaping"] == "basin" and config["curriculum"] == "time"
     assert config["filter_kwargs"] == {"gamma": 4.0}
     assert config["training_safety"]["episodes_left_k"] == 0
+
+
+def test_fine_tuning_starts_from_the_given_weights_and_std(tmp_path):
+    small = {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "learning_rate": 1e-12}
+    first = train("ppo", "qp", seed=0, timesteps=64, n_envs=2, hyperparams=small, out=tmp_path / "a")
+    second = train("ppo", "qp", seed=1, timesteps=64, n_envs=2, hyperparams=small, out=tmp_path / "b",
+                   init_from=first, init_log_std=-1.6)
+    from stable_baselines3 import PPO
+
+    a, b = PPO.load(first).policy.state_dict(), PPO.load(second).policy.state_dict()
+    for key in a:  # a learning rate of 1e-12: the weights are the first run's up to rounding
+        if key != "log_std":
+            np.testing.assert_allclose(a[key].numpy(), b[key].numpy(), atol=1e-6)
+    np.testing.assert_allclose(b["log_std"].numpy(), -1.6, atol=1e-6)
+    with pytest.raises(FileNotFoundError, match="init_from"):
+        train("ppo", "qp", timesteps=64, n_envs=2, hyperparams=small, out=tmp_path / "c", init_from=tmp_path / "x.zip")
+
+
+def test_distillation_fits_the_basin_policy():
+    """One DAgger round's fit brings the network's mean action closer to the teacher's labels."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from agents.imitation import _fit, _rollout_labels
+    from agents.sb3 import SB3VecEnv
+    from viable_marine_env.viability import sample_viable_states
+
+    teacher = CaptureBasin.compute(progress=False).policy()
+    rng = np.random.default_rng(0)
+    x, y, success = _rollout_labels(None, teacher, sample_viable_states(3, 77, margin=0.05), {"gamma": 4.0}, 1.0, rng)
+    assert len(x) == len(y) > 100 and 0.0 <= success <= 1.0
+    model = PPO("MlpPolicy", SB3VecEnv(1), seed=0, device="cpu", n_steps=32, batch_size=32)
+
+    def mse():
+        with torch.no_grad():
+            mean = model.policy.get_distribution(torch.as_tensor(x)).distribution.mean.numpy()
+        return float(np.mean((mean - y) ** 2))
+
+    before = mse()
+    _fit(model, x, y, epochs=20, batch=256, lr=1e-3, rng=rng)
+    assert mse() < 0.5 * before
