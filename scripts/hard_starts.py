@@ -35,7 +35,10 @@ from ._report import write_report
 from .benchmark_starts import BINS, polar_angle_deg
 
 #: the filter configurations: name -> keyword arguments of ``make_filter("qp", env, **kwargs)``
-FILTER_CONFIGS: dict[str, dict[str, Any]] = {"qp": {}, "qp gamma=4": {"gamma": 4.0}}
+FILTER_CONFIGS: dict[str, dict[str, Any]] = {"qp": {}, "qp gamma=2": {"gamma": 2.0}, "qp gamma=4": {"gamma": 4.0},
+                                             "qp sampled_data_scale=0": {"sampled_data_scale": 0.0}}
+#: the configurations a learned row uses: the Monte-Carlo campaign checks them (the default's is results/filter_mc)
+MC_CONFIGS = ("qp gamma=4",)
 #: the PPO candidates: run name -> (label, filter configuration, train() keyword arguments)
 CANDIDATES: dict[str, tuple[str, str, dict[str, Any]]] = {
     "ppo_qp": ("PPO trained behind the QP filter (as the benchmark)", "qp", {}),
@@ -54,6 +57,8 @@ CANDIDATES: dict[str, tuple[str, str, dict[str, Any]]] = {
                            "qp gamma=4", {"shaping": "basin", "init_from": "bc_qpg4", "init_log_std": -1.6,
                                           "hyperparams": {"learning_rate": 1e-4, "ent_coef": 0.0}}),
 }
+#: runs also deployed behind another filter configuration
+CROSS = {"ppo_qp": "qp gamma=4", "bc_qpg4": "qp"}
 HARD_ANGLE = 55.0  # deg: the starts of the last polar-angle bin
 
 
@@ -122,9 +127,9 @@ def evaluate_rows(out: Path, starts: np.ndarray, names: list[str]) -> list[dict[
     for name in names:
         label, flt, _ = CANDIDATES[name]
         jobs.append((label, out / "runs" / name / "model.zip", flt, name))
-        if name == "ppo_qp":
-            jobs.append((label + ", deployed behind the QP filter gamma=4", out / "runs" / name / "model.zip",
-                         "qp gamma=4", name))
+        if name in CROSS:  # the same network behind the other filter: policy and filter apart
+            jobs.append((label + f", deployed behind {CROSS[name]}", out / "runs" / name / "model.zip", CROSS[name],
+                         name))
     for label, policy, flt, run in jobs:
         t = time.perf_counter()
         res, _ = rollout(policy, starts, flt)
@@ -169,8 +174,9 @@ def diagnose(out: Path, starts: np.ndarray) -> dict[str, Any]:
     base = ViableMarineVectorEnv(1)
     psi_max = base.config.sensor.psi_max
     cases = [("capture basin's policy", basin.policy(), "qp"), ("capture basin's policy", basin.policy(), "qp gamma=4")]
-    if (out / "runs" / "ppo_qp" / "model.zip").is_file():
-        cases.append(("PPO trained behind the QP filter", out / "runs" / "ppo_qp" / "model.zip", "qp"))
+    for name in ("ppo_qp", "ppo_qpg4_shaped"):
+        if (out / "runs" / name / "model.zip").is_file():
+            cases.append((CANDIDATES[name][0], out / "runs" / name / "model.zip", CANDIDATES[name][1]))
     grid_u, grid_r = np.linspace(-0.3, 0.3, 61), np.linspace(-0.6, 0.6, 121)
     box = np.stack(np.meshgrid(grid_u, grid_r, indexing="ij"), -1).reshape(-1, 2)
     report = {"cases": []}
@@ -248,14 +254,13 @@ def diagnose(out: Path, starts: np.ndarray) -> dict[str, Any]:
 
 
 def monte_carlo(episodes: int, seed: int = 7) -> list[dict[str, Any]]:
-    """``agents.campaign.run_cell`` for each filter configuration but the default one (its campaign is
-    ``results/filter_mc``), command source and current."""
+    """``agents.campaign.run_cell`` for each filter configuration of :data:`MC_CONFIGS`, command source and
+    current."""
     from agents.campaign import COMMANDS, run_cell
 
     rows = []
-    for flt, kwargs in FILTER_CONFIGS.items():
-        if not kwargs:
-            continue
+    for flt in MC_CONFIGS:
+        kwargs = FILTER_CONFIGS[flt]
         for current in (None, "drifting"):
             for commands in COMMANDS:
                 t = time.perf_counter()
