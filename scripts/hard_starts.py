@@ -52,6 +52,8 @@ CANDIDATES: dict[str, tuple[str, str, dict[str, Any]]] = {
     # not PPO's updates: the PPO network fitted to the basin's policy behind the filter (agents.imitation)
     "bc_qpg4": ("PPO network distilled from the basin's policy (DAgger) behind the QP filter gamma=4", "qp gamma=4",
                 {"imitation": {"iterations": 8, "episodes": 128, "epochs": 8}}),
+    "bc_qpg4_s1": ("the same distillation, seed 1", "qp gamma=4",
+                   {"imitation": {"iterations": 8, "episodes": 128, "epochs": 8}, "seed": 1}),
     # PPO's updates from the distilled weights (std 0.2), with the basin shaping, at a lower learning rate
     "bc_qpg4_ppo_shaped": ("PPO fine-tuned from the distilled network behind the QP filter gamma=4, basin shaping",
                            "qp gamma=4", {"shaping": "basin", "init_from": "bc_qpg4", "init_log_std": -1.6,
@@ -75,6 +77,8 @@ def train_candidate(out: Path, name: str, timesteps: int, seed: int = 0) -> Path
     if (run / "model.zip").is_file():
         return run / "model.zip"
     _, flt, kwargs = CANDIDATES[name]
+    kwargs = dict(kwargs)
+    seed = kwargs.pop("seed", seed)
     if "imitation" in kwargs:
         from agents.imitation import distill_basin_policy
 
