@@ -420,7 +420,8 @@ def train(algo: str = "ppo", filter_kind: str = "none", seed: int = 0, timesteps
         model.policy.load_state_dict(cls.load(init_from, device=device).policy.state_dict())
     if init_log_std is not None:
         if algo not in ON_POLICY or not np.isfinite(init_log_std):
-            raise ValueError(f"init_log_std={init_log_std!r} is not allowed: a finite number, on-policy algorithms only")
+            raise ValueError(f"init_log_std={init_log_std!r} is not allowed: a finite number, on-policy "
+                             "algorithms only")
         with torch.no_grad():
             model.policy.log_std.fill_(float(init_log_std))
     record = {

@@ -237,7 +237,8 @@ def diagnose(out: Path, starts: np.ndarray) -> dict[str, Any]:
                              "end_heading_deg": round(float(np.degrees(end[2])), 2),
                              "end_range": round(float(np.hypot(end[0], end[1])), 3),
                              "end_bearing_deg": round(float(bearing), 1),
-                             "end_heading_error_deg": round(float(np.degrees(np.angle(np.exp(1j * (end[2] - los))))), 1),
+                             "end_heading_error_deg": round(float(np.degrees(np.angle(np.exp(1j * (end[2] - los))))),
+                                                            1),
                              "moved_last_5s_m": round(moved, 3)})
             n_st = max(stalled, 1)
             case.update({"stalled_episodes": int(stalled), "moving_at_horizon_episodes": int(moving),
@@ -281,7 +282,8 @@ def _table(rows: list[dict]) -> tuple[list[str], list[str]]:
         f"{lo}-{hi} deg" for lo, hi in BINS] + ["Episodes leaving K", "Intervention rate", "Time to goal [s]"]
     lines = []
     for r in rows:
-        extra = [f"{r['intervention_rate']:.2f}", f"{r['time_to_goal']:.2f}"] if "intervention_rate" in r else ["-", "-"]
+        learned = "intervention_rate" in r
+        extra = [f"{r['intervention_rate']:.2f}", f"{r['time_to_goal']:.2f}"] if learned else ["-", "-"]
         lines.append(f"| {r['label']} | {r['filter']} | {r['success']:.3f} | " + " | ".join(
             f"{v:.3f}" for v in r["bins"].values()) + f" | {r['violations']} / {r['episodes']} | " + " | ".join(extra)
             + " |")
