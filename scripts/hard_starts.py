@@ -277,6 +277,33 @@ def monte_carlo(episodes: int, seed: int = 7) -> list[dict[str, Any]]:
     return rows
 
 
+def monte_carlo_realistic(episodes: int, seed: int = 7) -> list[dict[str, Any]]:
+    """The robust campaign's cells with a plant drawn per episode and a uniform estimate error within the
+    declared sets of ``uncertainty="realistic"`` (the filter told those sets), for :data:`MC_CONFIGS`."""
+    from dataclasses import replace
+
+    from agents.campaign import COMMANDS, run_cell
+    from viable_marine_env.uncertainty import REALISTIC_MEASUREMENT_ERROR, REALISTIC_UNCERTAINTY
+
+    rows = []
+    error = replace(REALISTIC_MEASUREMENT_ERROR, kind="uniform")
+    for flt in MC_CONFIGS:
+        for current in (None, "drifting"):
+            declared = {"model_uncertainty": REALISTIC_UNCERTAINTY, "measurement_error": REALISTIC_MEASUREMENT_ERROR,
+                        "current": current}
+            simulated = {"plant": "random", "model_uncertainty": REALISTIC_UNCERTAINTY, "measurement_error": error,
+                         "current": current}
+            for commands in COMMANDS:
+                t = time.perf_counter()
+                row = run_cell(commands, "qp", episodes, simulated, declared, seed=seed, **FILTER_CONFIGS[flt])
+                row.update(filter=flt, current=current or "nominal", plant="random", measurement="uniform",
+                           seconds=time.perf_counter() - t)
+                rows.append(row)
+                print(f"MC realistic {flt} {row['current']} {commands}: {row['violating_episodes']} / {episodes} "
+                      f"violating, worst c {row['worst_constraint']:+.4g}", flush=True)
+    return rows
+
+
 def _table(rows: list[dict]) -> tuple[list[str], list[str]]:
     header = ["Policy (nominal still water, the benchmark's 200 starts)", "Filter", "Success (reach-avoid)"] + [
         f"{lo}-{hi} deg" for lo, hi in BINS] + ["Episodes leaving K", "Intervention rate", "Time to goal [s]"]
@@ -298,9 +325,11 @@ def main(argv=None) -> None:
     parser.add_argument("--train-only", action="store_true", help="train the missing candidates and stop")
     parser.add_argument("--diagnose", action="store_true", help="the rows' diagnosis on the failing hard starts")
     parser.add_argument("--mc-episodes", type=int, default=0, help="Monte-Carlo episodes per cell (0: none)")
+    parser.add_argument("--mc-realistic-episodes", type=int, default=0,
+                        help="Monte-Carlo episodes per cell under the declared 'realistic' uncertainty (0: none)")
     args = parser.parse_args(argv)
-    if args.timesteps < 1 or args.mc_episodes < 0:
-        parser.error("--timesteps must be >= 1 and --mc-episodes >= 0")
+    if args.timesteps < 1 or args.mc_episodes < 0 or args.mc_realistic_episodes < 0:
+        parser.error("--timesteps must be >= 1, --mc-episodes and --mc-realistic-episodes >= 0")
     start = time.perf_counter()
     for name in args.candidates:
         t = time.perf_counter()
@@ -317,6 +346,8 @@ def main(argv=None) -> None:
         (args.out / "diagnosis.json").write_text(json.dumps(data["diagnosis"], indent=2))
     if args.mc_episodes:
         data["monte_carlo"] = monte_carlo(args.mc_episodes)
+    if args.mc_realistic_episodes:
+        data["monte_carlo_realistic"] = monte_carlo_realistic(args.mc_realistic_episodes)
     data["wall_seconds"] = time.perf_counter() - start
     n_hard = int(np.sum(polar_angle_deg(starts) >= HARD_ANGLE))
     header, lines = _table(rows)
@@ -330,6 +361,12 @@ def main(argv=None) -> None:
         notes += " Monte-Carlo (agents.campaign.run_cell, seed 7, starts uniform over K at rest, 30 s): " + "; ".join(
             f"{r['filter']} {r['current']} {r['commands']}: {r['violating_episodes']} / {r['episodes']}"
             f" (worst c {r['worst_constraint']:+.3g})" for r in mc) + "."
+    if args.mc_realistic_episodes:
+        mc = data["monte_carlo_realistic"]
+        notes += (" Under uncertainty='realistic' (the filter told its declared sets; a plant drawn per episode, a "
+                  "uniform estimate error within the bounds): " + "; ".join(
+                      f"{r['filter']} {r['current']} {r['commands']}: {r['violating_episodes']} / {r['episodes']}"
+                      f" (worst c {r['worst_constraint']:+.3g})" for r in mc) + ".")
     print(write_report(args.out, "hard_starts", header, lines, notes, data, argv))
 
 
