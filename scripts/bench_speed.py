@@ -4,6 +4,7 @@ with and without the filter in the loop (still water, and ``uncertainty="realist
 
     python -m scripts.bench_speed --out results/speed            # about 15 minutes (2 cores)
     python -m scripts.bench_speed --quick                        # a smaller budget, about 3 minutes
+    python -m scripts.bench_speed --vector-only --quick          # the native vector env's rows only
 
 Machines here are shared and noisy: read the ratios (measured in the same run), not the absolute times.
 """
@@ -81,25 +82,21 @@ def sync_pure_python(n: int, steps: int) -> float:
 
 
 def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
-    """Env-steps per second of the native vector env (compiled loop and numpy) and of SyncVectorEnv."""
+    """Env-steps per second of the native vector env (its compiled loops) and of SyncVectorEnv, random actions."""
     import gymnasium as gym
 
     from viable_marine_env import ViableMarineVectorEnv
-    from viable_marine_env.kernel_ops import compiled_scalar_ops
 
     out = {}
-    modes = [("native", True), ("native numpy", False)] if compiled_scalar_ops() else [("native numpy", False)]
     for n in sizes:
         steps = max(5, budget // n)
         actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
-        for label, accelerate in modes:
-            env = ViableMarineVectorEnv(n, accelerate=accelerate)
-            env.reset(seed=0)
-            env.step(actions[0])
-            # at small N each step costs Python (~1 ms on the numpy path): a shorter run suffices
-            run = actions[: max(5, min(steps, (20_000 if accelerate else 2_000)))]
-            out[f"{label} N={n}"] = n * len(run) / _median_time(lambda env=env, run=run: [env.step(a) for a in run],
-                                                                 repeats)
+        env = ViableMarineVectorEnv(n)
+        env.reset(seed=0)
+        env.step(actions[0])
+        run = actions[: max(5, min(steps, 20_000))]  # at small N each step costs Python: a shorter run suffices
+        out[f"native N={n}"] = n * len(run) / _median_time(lambda env=env, run=run: [env.step(a) for a in run],
+                                                           repeats)
         if n in sync_sizes:
             sync = gym.vector.SyncVectorEnv([lambda: gym.make("ViableMarine-v0") for _ in range(n)])
             sync.reset(seed=0)
@@ -108,30 +105,54 @@ def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
     return out
 
 
-def vector_kernel_share(n: int, steps: int) -> dict:
-    """Seconds per vehicle-step of the native vector env's compiled physics loop alone, and of its whole step."""
+def vector_kernel_share(n: int, steps: int, repeats: int = 5) -> dict:
+    """CPU seconds per vehicle-step of the native vector env's compiled step loop alone (physics, bookkeeping,
+    infos) and of its whole step (with the restarts of the finished sub-envs and the Python around them),
+    random actions, medians of ``repeats`` runs of ``steps`` steps. CPU time (``time.process_time``) of this
+    single-threaded process: on a loaded machine it counts what the step costs, not the time it waited."""
     from viable_marine_env import ViableMarineVectorEnv
 
     env = ViableMarineVectorEnv(n)
-    if env._batch is None:
-        return {}
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
     env.step(actions[0])
-    kernel, inside = env._batch, [0.0]
+    kernel, inside = env._kernel, [0.0]
 
     def timed(*args):
-        t = time.perf_counter()
-        kernel(*args)
-        inside[0] += time.perf_counter() - t
+        t = time.process_time()
+        result = kernel(*args)
+        inside[0] += time.process_time() - t
+        return result
 
-    env._batch = timed
-    t = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    total = time.perf_counter() - t
-    return {f"physics loop alone N={n} [s per vehicle-step]": inside[0] / (steps * n),
-            f"whole step N={n} [s per vehicle-step]": total / (steps * n)}
+    env._kernel = timed
+    alone, whole, ended = [], [], 0
+    for _ in range(repeats):
+        inside[0] = 0.0
+        t = time.process_time()
+        for a in actions:
+            _, _, terminated, truncated, _ = env.step(a)
+            ended += int(np.count_nonzero(terminated | truncated))
+        whole.append((time.process_time() - t) / (steps * n))
+        alone.append(inside[0] / (steps * n))
+    return {f"step loop alone N={n} [s per vehicle-step]": float(np.median(alone)),
+            f"whole step N={n} [s per vehicle-step]": float(np.median(whole)),
+            f"episodes ended per step N={n}": ended / (repeats * steps)}
+
+
+def _vector_rows(v: dict) -> list[str]:
+    """The table rows of the native vector env."""
+    lines = []
+    for n in (1, 64, 1024, 4096):
+        sync = v.get(f"SyncVectorEnv N={n}")
+        lines.append(f"| native vector env, N = {n} | {v[f'native N={n}']:,.0f} steps/s | "
+                     + (f"{v[f'native N={n}'] / sync:.0f}x SyncVectorEnv ({sync:,.0f} steps/s) |" if sync else " |"))
+    alone, whole = v["step loop alone N=1024 [s per vehicle-step]"], v["whole step N=1024 [s per vehicle-step]"]
+    lines.append(f"| native vector env N = 1024, CPU time: the compiled step loop alone / the whole step "
+                 f"({v['episodes ended per step N=1024']:.1f} sub-envs restart per step) | "
+                 f"{alone * 1e6:.3f} / {whole * 1e6:.3f} us per vehicle-step ({1e-6 / whole:.2f} M steps/s) | "
+                 f"the rest of the step: {(whole - alone) * 1024 * 1e6:.0f} us per step, "
+                 f"{(whole / alone - 1) * 100:.0f}% of the loop |")
+    return lines
 
 
 def filtered_vector_throughput(sizes, budget: int, repeats: int) -> dict:
@@ -280,14 +301,23 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("results/speed"))
+    parser.add_argument("--vector-only", action="store_true",
+                        help="only the native vector env's rows (throughput and the step's split; a few minutes)")
     args = parser.parse_args(argv)
     q = args.quick
+    if args.vector_only:
+        v = vector_throughput((1, 64, 1024, 4096), 50_000 if q else 400_000, 3 if q else 5, sync_sizes=(1, 64, 1024))
+        v.update(vector_kernel_share(1024, 100 if q else 300, 3 if q else 7))
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "speed_vector.json").write_text(json.dumps(v, indent=2))
+        print("\n".join(["| Measurement | Value | Ratio |", "|---|---|---|"] + _vector_rows(v)))
+        return
     results = {}
     results["env"] = env_step_times(2000 if q else 20000, 3 if q else 7)
     results["env"]["ViableMarine-v0 raw, pure Python (VIABLE_MARINE_JIT=0)"] = env_step_pure_python(2000 if q else 10000)
     results["vector"] = vector_throughput((1, 64, 1024, 4096), 50_000 if q else 400_000, 3 if q else 5,
                                           sync_sizes=(1, 64, 1024))
-    results["vector"].update(vector_kernel_share(1024, 50 if q else 300))
+    results["vector"].update(vector_kernel_share(1024, 100 if q else 300, 3 if q else 7))
     results["vector"]["SyncVectorEnv N=1024, pure Python single envs"] = sync_pure_python(1024, 5 if q else 20)
     results["vector"].update(filtered_vector_throughput((1024, 4096), 100_000 if q else 400_000, 3 if q else 5))
     results["filter"] = filter_speed(300 if q else 2000, (1, 64, 1024, 16384), 3 if q else 5)
@@ -304,25 +334,10 @@ def main(argv=None) -> None:
                  f"{e['ViableMarine-v0 make'] / e['Pendulum-v1 make']:.2f}x Pendulum |")
     pure = e["ViableMarine-v0 raw, pure Python (VIABLE_MARINE_JIT=0)"]
     lines.append(f"| ViableMarine-v0 raw step without numba | {pure * 1e6:.1f} us | {pure / e['Pendulum-v1 raw']:.2f}x Pendulum |")
-    for n in (1, 64, 1024, 4096):
-        row = f"| native vector env, N = {n} | "
-        if f"native N={n}" in v:
-            row += f"{v[f'native N={n}']:,.0f} steps/s (numpy path {v[f'native numpy N={n}']:,.0f}) | "
-        else:
-            row += f"{v[f'native numpy N={n}']:,.0f} steps/s (numpy) | "
-        sync = v.get(f"SyncVectorEnv N={n}")
-        best = v.get(f"native N={n}", v[f"native numpy N={n}"])
-        row += f"{best / sync:.0f}x SyncVectorEnv ({sync:,.0f} steps/s) |" if sync else " |"
-        lines.append(row)
-    if "physics loop alone N=1024 [s per vehicle-step]" in v:
-        alone, whole = v["physics loop alone N=1024 [s per vehicle-step]"], v["whole step N=1024 [s per vehicle-step]"]
-        lines.append(f"| native vector env N = 1024: the compiled physics loop alone / the whole step | "
-                     f"{alone * 1e6:.2f} / {whole * 1e6:.2f} us per vehicle-step | the loop alone would be "
-                     f"{1.0 / alone / v['SyncVectorEnv N=1024']:.0f}x SyncVectorEnv |")
+    lines += _vector_rows(v)
     sync_pure = v["SyncVectorEnv N=1024, pure Python single envs"]
     lines.append(f"| SyncVectorEnv N = 1024 of single envs without numba (VIABLE_MARINE_JIT=0) | {sync_pure:,.0f} steps/s | "
-                 f"native N = 1024 is {v.get('native N=1024', v['native numpy N=1024']) / sync_pure:.0f}x, "
-                 f"its numpy path {v['native numpy N=1024'] / sync_pure:.0f}x |")
+                 f"native N = 1024 is {v['native N=1024'] / sync_pure:.0f}x |")
     for n in (1024, 4096):
         bare, filtered = v[f"vector env N={n}"], v[f"filtered vector env N={n}"]
         lines.append(f"| native vector env N = {n}, bare / behind VectorSafetyFilterWrapper (QP), random actions | "

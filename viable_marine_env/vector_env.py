@@ -41,7 +41,7 @@ EPISODE_KEYS = ("episode_cost", "episode_violations", "episode_max_constraint", 
 
 
 def _zero_where_not(value: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    return np.where(mask.reshape(mask.shape + (1,) * (value.ndim - 1)), value, np.zeros_like(value))
+    return np.where(mask if value.ndim == 1 else mask[:, None], value, value.dtype.type(0))
 
 
 class ViableMarineVectorEnv(VectorEnv):
@@ -288,7 +288,8 @@ class ViableMarineVectorEnv(VectorEnv):
                        "episode_ends_in_goal": ep_in_goal, "episode_saturated_steps": ep_saturated}
             if self.autoreset_mode == AutoresetMode.SAME_STEP:
                 # as SyncVectorEnv builds it: entries of the envs that did not end are zero and masked out
-                final_info = {key: (value & ended if key.startswith("_") else _zero_where_not(value, ended))
+                reported = every & ended  # every key's mask is `every` here
+                final_info = {key: (reported if key.startswith("_") else _zero_where_not(value, ended))
                               for key, value in info.items()}
                 for key, value in episode.items():
                     final_info[key], final_info[f"_{key}"] = value, ended
