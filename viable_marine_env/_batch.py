@@ -26,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from .task import OBSERVATION_HIGH
+from .task import reward as task_reward
 from .viability import NUM_CONSTRAINTS
 
 # rows of the float outputs F
@@ -76,6 +77,7 @@ def make_vector_step(step: Callable, evaluate: Callable, evaluate_observed: Call
         nothing was written
     """
     write = _make_writer(jit)
+    reward = jit(task_reward)
 
     def vector_step(A, skip, S, AP, P, E, ACC, CNT, C_step, C_obs, SD, par, flags, obs, cons, thrust, estimate,
                     F, B, I):
@@ -151,14 +153,14 @@ def make_vector_step(step: Callable, evaluate: Callable, evaluate_observed: Call
             thrust[i, 0] = f_p
             thrust[i, 1] = f_st
 
-            # bookkeeping: the reward of EnvConfig.reward, the episode's accumulators, the flags
+            # bookkeeping: the reward (task.reward, as the single env), the episode's accumulators, the flags
             steps = CNT[N_STEPS, i] + 1
             CNT[N_STEPS, i] = steps
             violation = worst_c > tolerance
             cost = 1.0 if violation else 0.0
             g = 1.0 if in_goal else 0.0
-            F[F_REWARD, i] = (progress * (ACC[A_GOAL, i] - goal_distance)
-                              + dt * (bonus * g - time_penalty - effort * (a0 * a0 + a1 * a1)) - penalty * cost)
+            F[F_REWARD, i] = reward(progress, dt, bonus, time_penalty, effort, penalty, ACC[A_GOAL, i], goal_distance,
+                                    g, a0, a1, cost)
             ACC[A_GOAL, i] = goal_distance
             t = steps * dt
             ACC[A_COST, i] += cost

@@ -21,6 +21,7 @@ from .autopilot import AUTOPILOTS, DEFAULT_TRACKING_GAINS
 from .uncertainty import (REALISTIC_MEASUREMENT_ERROR, REALISTIC_UNCERTAINTY, MeasurementError, ModelUncertainty,
                           plant_vector)
 from .task import OBSERVATION_HIGH, OBSERVATION_NAMES, make_task_kernel
+from .task import reward as task_reward
 from .viability import sample_viable_states, sample_viable_states_each, viability_constraints
 
 __all__ = ["ViableMarineEnv", "EnvConfig"]
@@ -175,9 +176,8 @@ class EnvConfig:
 
     def reward(self, goal_distance_before, goal_distance, in_goal, a0, a1, violation):
         """The reward of :class:`ViableMarineEnv` (floats or arrays)."""
-        return (self.progress_weight * (goal_distance_before - goal_distance)
-                + self.dt * (self.goal_bonus * in_goal - self.time_penalty - self.effort_weight * (a0 * a0 + a1 * a1))
-                - self.violation_penalty * violation)
+        return task_reward(self.progress_weight, self.dt, self.goal_bonus, self.time_penalty, self.effort_weight,
+                           self.violation_penalty, goal_distance_before, goal_distance, in_goal, a0, a1, violation)
 
     def kernels(self, ops):
         """The step kernel and the task kernels (of a state; of a state observed through an estimate,

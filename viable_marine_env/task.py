@@ -22,7 +22,7 @@ from . import kernel_ops
 from .params import SensorParams, TaskParams
 from .viability import make_constraint_kernel
 
-__all__ = ["OBSERVATION_NAMES", "OBSERVATION_HIGH", "make_task_kernel", "decode_observation"]
+__all__ = ["OBSERVATION_NAMES", "OBSERVATION_HIGH", "make_task_kernel", "decode_observation", "reward"]
 
 #: meaning of each entry of the observation vector
 OBSERVATION_NAMES = (
@@ -97,6 +97,16 @@ def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: flo
         return obs, cons, max_c, goal_distance, in_goal
 
     return ops.jit(evaluate_observed if observed else evaluate)
+
+
+def reward(progress_weight, dt, goal_bonus, time_penalty, effort_weight, violation_penalty, goal_distance_before,
+           goal_distance, in_goal, a0, a1, violation):
+    """The env's reward of one step (floats or arrays; compiled into the vector env's loop): potential-based
+    progress toward G, a bonus per second in G, a time penalty, an effort penalty and a violation penalty
+    (``in_goal``, ``violation``: bools or 0/1)."""
+    return (progress_weight * (goal_distance_before - goal_distance)
+            + dt * (goal_bonus * in_goal - time_penalty - effort_weight * (a0 * a0 + a1 * a1))
+            - violation_penalty * violation)
 
 
 def decode_observation(obs) -> dict[str, np.ndarray]:
