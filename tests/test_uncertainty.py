@@ -62,6 +62,15 @@ def test_per_coefficient_bounds_and_sampling_stay_in_the_set():
         assert unc.contains(v, MODEL)
 
 
+def test_the_plant_vector_of_a_reset_is_the_sampled_plants():
+    """Resets draw the plant's vector directly (no VehicleParams built): the same draws, the same numbers."""
+    for unc in (REALISTIC_UNCERTAINTY, ModelUncertainty(mass={"m33": 0.3}, damping={"N_r": 0.2}, thrust=(0.7, 0.9))):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        for _ in range(20):
+            np.testing.assert_array_equal(unc.sample_vector(MODEL, a), plant_vector(unc.sample(MODEL, b)))
+        assert a.random() == b.random()  # and the generators are left in the same place
+
+
 def test_named_plants_lie_in_the_declared_set():
     for name, plant in named_plants(MODEL, REALISTIC_UNCERTAINTY).items():
         assert plant == "random" or REALISTIC_UNCERTAINTY.contains(plant, MODEL), name

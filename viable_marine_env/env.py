@@ -201,7 +201,7 @@ class EnvConfig:
         one drawn from ``model_uncertainty`` (``plant="random"``)."""
         if self._plant_vector is not None:
             return self._plant_vector
-        return plant_vector(self.model_uncertainty.sample(self.vehicle, rng))
+        return self.model_uncertainty.sample_vector(self.vehicle, rng)
 
     def draw_errors(self, rng: np.random.Generator) -> np.ndarray | None:
         """The estimate's errors of an episode, ``(max_episode_steps + 1, 6)``, or None without error."""

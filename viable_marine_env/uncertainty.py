@@ -107,13 +107,24 @@ class ModelUncertainty:
         out["thrust_efficiency"] = self.thrust
         return out
 
-    def sample(self, model: VehicleParams, rng: np.random.Generator) -> VehicleParams:
-        """A plant drawn uniformly from the set, each coefficient independently."""
+    def _draw(self, model: VehicleParams, rng: np.random.Generator) -> tuple[dict[str, float], tuple[float, float]]:
+        """The drawn coefficients and the thrusters' efficiencies of one plant."""
         values = {name: getattr(model, name) * (1.0 + bound * rng.uniform(-1.0, 1.0))
                   for name, bound in self.mass + self.damping}
         low, high = self.thrust
-        efficiency = tuple(float(rng.uniform(low, high)) for _ in range(2))
+        return values, tuple(float(rng.uniform(low, high)) for _ in range(2))
+
+    def sample(self, model: VehicleParams, rng: np.random.Generator) -> VehicleParams:
+        """A plant drawn uniformly from the set, each coefficient independently."""
+        values, efficiency = self._draw(model, rng)
         return replace(model, thrust_efficiency=efficiency, **values)
+
+    def sample_vector(self, model: VehicleParams, rng: np.random.Generator) -> np.ndarray:
+        """``plant_vector(self.sample(model, rng))``: the same draws, without building the plant (an env's
+        reset; the relative bounds are below 1, so every drawn plant is a valid one)."""
+        values, efficiency = self._draw(model, rng)
+        return np.array([values.get(name, getattr(model, name)) for name in PLANT_FIELDS[:-1]] + list(efficiency),
+                        dtype=np.float64)
 
     def vertices(self, model: VehicleParams, thrust_pairs: bool = True) -> list[VehicleParams]:
         """The corners that matter: every inertia low/high (8) x all drag low or all high (2) x the
