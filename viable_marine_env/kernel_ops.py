@@ -1,11 +1,13 @@
 """Elementwise math for the kernels: one source of equations, run on floats or on numpy arrays.
 
 The single env steps one vehicle with floats (``math`` is ~20x faster than numpy on scalars); the
-native vector env steps N vehicles with numpy arrays. Both call kernels built by the ``make_*``
-factories of :mod:`dynamics`, :mod:`thrusters`, :mod:`autopilot`, :mod:`viability` and :mod:`task`
-with one of the namespaces below, so the physics is written once. Each factory passes what it builds
-through ``ops.jit``: the identity, or ``numba.njit`` for the compiled scalar namespace (numba is an
-optional accelerator of the single env; without it the same code runs as plain Python).
+native vector env runs the same scalar kernels in a compiled loop over its N vehicles
+(:mod:`viable_marine_env._batch`); the filter's reference paths and the reachability tools run them on
+numpy arrays. All call kernels built by the ``make_*`` factories of :mod:`dynamics`, :mod:`thrusters`,
+:mod:`autopilot`, :mod:`viability` and :mod:`task` with one of the namespaces below, so the physics is
+written once. Each factory passes what it builds through ``ops.jit``: the identity, or ``numba.njit``
+for the compiled scalar namespace (numba is a dependency; ``VIABLE_MARINE_JIT=0`` runs the same code as
+plain Python).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ ARRAY = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, sincos=_sincos_array
 
 @lru_cache(maxsize=1)
 def compiled_scalar_ops() -> SimpleNamespace | None:
-    """The scalar namespace compiled by numba (an optional accelerator), or None without numba.
+    """The scalar namespace compiled by numba, or None without numba (or with ``VIABLE_MARINE_JIT=0``).
 
     Set the environment variable ``VIABLE_MARINE_JIT=0`` to use the pure-Python scalar path.
     """
