@@ -195,3 +195,22 @@ def test_initial_states_are_the_single_envs_bit_for_bit():
         for env in singles:
             env.step(np.zeros(2))
             env.reset()
+
+
+def test_without_numba_the_same_loops_run_as_python_with_the_same_numbers():
+    """``VIABLE_MARINE_JIT=0``: the vector env's loops run uncompiled (there is no second implementation)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import json, numpy as np; from viable_marine_env import ViableMarineVectorEnv as V; "
+            "env = V(3, horizon=0.2, uncertainty='realistic'); env.reset(seed=1); "
+            "r = [env.step(np.full((3, 2), 0.3))[1] for _ in range(8)]; "
+            "print(json.dumps(np.concatenate([env.state.ravel(), np.ravel(r)]).tolist()))")
+    root = Path(__file__).resolve().parents[1]
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root,
+                           env=dict(os.environ, VIABLE_MARINE_JIT=jit, PYTHONPATH=str(root))).stdout
+            for jit in ("0", "1")]
+    assert len(json.loads(runs[0])) == 18 + 24 and json.loads(runs[0]) == json.loads(runs[1])
