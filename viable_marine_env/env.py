@@ -21,6 +21,7 @@ from .autopilot import AUTOPILOTS, DEFAULT_TRACKING_GAINS
 from .uncertainty import (REALISTIC_MEASUREMENT_ERROR, REALISTIC_UNCERTAINTY, MeasurementError, ModelUncertainty,
                           plant_vector)
 from .task import OBSERVATION_HIGH, OBSERVATION_NAMES, make_task_kernel
+from .task import reward as task_reward
 from .viability import sample_viable_states, sample_viable_states_each, viability_constraints
 
 __all__ = ["ViableMarineEnv", "EnvConfig"]
@@ -175,9 +176,8 @@ class EnvConfig:
 
     def reward(self, goal_distance_before, goal_distance, in_goal, a0, a1, violation):
         """The reward of :class:`ViableMarineEnv` (floats or arrays)."""
-        return (self.progress_weight * (goal_distance_before - goal_distance)
-                + self.dt * (self.goal_bonus * in_goal - self.time_penalty - self.effort_weight * (a0 * a0 + a1 * a1))
-                - self.violation_penalty * violation)
+        return task_reward(self.progress_weight, self.dt, self.goal_bonus, self.time_penalty, self.effort_weight,
+                           self.violation_penalty, goal_distance_before, goal_distance, in_goal, a0, a1, violation)
 
     def kernels(self, ops):
         """The step kernel and the task kernels (of a state; of a state observed through an estimate,
@@ -201,7 +201,7 @@ class EnvConfig:
         one drawn from ``model_uncertainty`` (``plant="random"``)."""
         if self._plant_vector is not None:
             return self._plant_vector
-        return plant_vector(self.model_uncertainty.sample(self.vehicle, rng))
+        return self.model_uncertainty.sample_vector(self.vehicle, rng)
 
     def draw_errors(self, rng: np.random.Generator) -> np.ndarray | None:
         """The estimate's errors of an episode, ``(max_episode_steps + 1, 6)``, or None without error."""
