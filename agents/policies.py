@@ -11,7 +11,7 @@ from viable_marine_env.params import SensorParams
 from viable_marine_env.task import decode_observation
 from viable_marine_env.viability import viability_constraints, viability_jacobian
 
-__all__ = ["RandomPolicy", "AdversarialPolicy", "ConstantPolicy"]
+__all__ = ["RandomPolicy", "AdversarialPolicy"]
 
 
 class RandomPolicy:
@@ -57,14 +57,3 @@ class AdversarialPolicy:
         action = action.astype(np.float32)
         return (action[0] if np.ndim(observation) == 1 else action), state
 
-
-class ConstantPolicy:
-    """The same action every step."""
-
-    def __init__(self, action=(0.0, 0.0)):
-        self.action = np.asarray(action, dtype=np.float32)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        if np.ndim(observation) == 1:
-            return self.action.copy(), state
-        return np.tile(self.action, (len(observation), 1)), state
