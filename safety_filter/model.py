@@ -39,7 +39,7 @@ from .paper_laws import viable_command
 from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
 from viable_marine_env.uncertainty import MeasurementError, ModelUncertainty
-from viable_marine_env.viability import (CONSTRAINT_NAMES, NUM_PAPER_CONSTRAINTS, constraint_derivatives,
+from viable_marine_env.viability import (CONSTRAINT_NAMES, NUM_PAPER_CONSTRAINTS,
                                          make_bounded_derivative_kernel, make_derivative_kernel)
 
 __all__ = ["Rows", "ConstraintModel", "MarineConstraintModel"]
@@ -183,43 +183,31 @@ class MarineConstraintModel:
         self.command_high = np.array([u_max, r_max])
         self._key = self._make_key()  # the kernels' parameters: fixed at construction (build a new model)
 
-    def rows(self, states: np.ndarray, accelerate: bool | None = None) -> Rows:
+    def rows(self, states: np.ndarray) -> Rows:
         """The rows of eq. (21)-(22)/(31) generalised to all of K (docs/filter.md), for states ``(N, 6)``.
 
         Every ``c_j`` is affine in x and y: its Hessian has only the entries ``h_xpsi`` and
         ``h_psipsi``, so with ``q = (x', y', psi')`` through the water, ``H q = (h_xpsi q_psi, 0,
         h_xpsi q_x + h_psipsi q_psi)`` and the xy-block of H is zero (the current's quadratic terms vanish).
 
-        :param accelerate: the numba-compiled loop over the states (default: when numba is installed;
-            it saves the ~100 us of numpy calls per batch that dominate small batches); ``False``: numpy
+        One loop over the states (:func:`_row_loop`), compiled by numba; under ``VIABLE_MARINE_JIT=0`` the same
+        loop runs in Python (slowly). A numpy reference of the nominal rows lives in ``tests/reference_filter.py``.
         """
         s = np.asarray(states, dtype=float)
-        J = len(self.row_names)
-        kernel = self.compiled_rows() if accelerate in (None, True) else None
-        if accelerate and kernel is None:
-            raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
         if s.ndim != 2 or s.shape[1] != 6:
             raise ValueError(f"states must have shape (N, 6) [x, y, psi, u_r, v_r, r], got {s.shape}")
-        if kernel is None and self.robust:
-            kernel = self.compiled_rows()
-            if kernel is None:
-                raise ValueError("the robust rows (model or measurement error) need numba: pip install numba")
-        if kernel is not None:
-            n = len(s)
-            A, b, c, h = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
-            kernel(np.ascontiguousarray(s), A, b, c, h)
-            return Rows(A, b, c, h)
-        row, sway = _make_row_kernel(*self._kernel_key(), ops=kernel_ops.ARRAY)
-        c, G, h_xpsi, h_psipsi = (part[:, :J] for part in constraint_derivatives(s[:, :3], self.sensor))
-        psi, u, v, r = s[:, 2], s[:, 3:4], s[:, 4:5], s[:, 5:6]
-        A_u, A_r, b, h = row(c, G[..., 0], G[..., 1], G[..., 2], h_xpsi, 0.0, h_psipsi, np.cos(psi)[:, None],
-                             np.sin(psi)[:, None], u, v, r, *sway(u, v, r))
-        return Rows(np.stack([A_u, A_r], axis=-1), b, c, h)
+        J = len(self.row_names)
+        n = len(s)
+        A, b, c, h = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
+        _row_loop(self._kernel_key(), kernel_ops.compiled_scalar_ops() is not None)(np.ascontiguousarray(s), A, b, c, h)
+        return Rows(A, b, c, h)
 
     def compiled_rows(self):
         """The numba-compiled ``rows(S, A, b, values, barrier)`` loop filling preallocated arrays, or None
         without numba (a :class:`~safety_filter.QPSafetyFilter` fuses it with its solve when present)."""
-        return _compiled_rows(self._kernel_key())
+        if kernel_ops.compiled_scalar_ops() is None:
+            return None
+        return _row_loop(self._kernel_key(), True)
 
     def _kernel_key(self) -> tuple:
         return self._key
@@ -234,7 +222,7 @@ class MarineConstraintModel:
 
     @property
     def robust(self) -> bool:
-        """Whether the rows allow for model or measurement error (then they need the compiled loop)."""
+        """Whether the rows allow for model or measurement error (the tightened rows)."""
         return bool(np.any(self.state_radii > 0) or not self.model_uncertainty.is_zero or self.domain_margin > 0
                     or self.constraint_form != "paper")
 
@@ -339,9 +327,10 @@ def _make_row_kernel(vehicle: VehicleParams, sensor: SensorParams, J: int, tau: 
     return ops.jit(row), ops.jit(sway)
 
 
-@lru_cache(maxsize=32)
-def _compiled_rows(key: tuple):
-    """The numba-compiled loop of :meth:`MarineConstraintModel.rows` over the states, or None without numba.
+@lru_cache(maxsize=64)
+def _row_loop(key: tuple, compiled: bool):
+    """The loop of :meth:`MarineConstraintModel.rows` over the states, numba-compiled (``compiled``) or the same
+    code in Python (the scalar namespace of :mod:`viable_marine_env.kernel_ops`, ``VIABLE_MARINE_JIT=0``).
 
     With a measurement or tracking error (``state_radii > 0``) every row is tightened by how much it can
     change over the box of states around the estimate: for each component ``k`` of the state, the row is
@@ -351,9 +340,7 @@ def _compiled_rows(key: tuple):
     headings are kept inside the domain, off the poles of tan (the bounded forms have none). The domain row's value is raised by ``domain_margin``'s
     worth (see :class:`MarineConstraintModel`).
     """
-    ops = kernel_ops.compiled_scalar_ops()
-    if ops is None:
-        return None
+    ops = kernel_ops.compiled_scalar_ops() if compiled else kernel_ops.SCALAR
     vehicle, sensor, J = key[0], key[1], key[2]
     u_max, r_max = key[12], key[13]
     radii = np.array(key[16], dtype=np.float64)

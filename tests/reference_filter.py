@@ -173,3 +173,22 @@ def filter_decision(rows, w_nom, weights, low, high):
                                   np.where(~failed, "", np.where(violation > FEAS_TOL, "infeasible", "solver"))),
     }
     return w, info
+
+
+def rows(model, states):
+    """The nominal rows of :meth:`safety_filter.MarineConstraintModel.rows` (paper forms, no measurement or
+    model error) as array operations: the same row formula (``_make_row_kernel`` on numpy's namespace) on the
+    derivatives of :func:`viable_marine_env.viability.constraint_derivatives`."""
+    from safety_filter.model import Rows, _make_row_kernel
+    from viable_marine_env import kernel_ops
+    from viable_marine_env.viability import constraint_derivatives
+
+    assert not model.robust, "the reference covers the nominal rows"
+    s = np.asarray(states, dtype=float)
+    J = len(model.row_names)
+    row, sway = _make_row_kernel(*model._kernel_key(), ops=kernel_ops.ARRAY)
+    c, G, h_xpsi, h_psipsi = (part[:, :J] for part in constraint_derivatives(s[:, :3], model.sensor))
+    psi, u, v, r = s[:, 2], s[:, 3:4], s[:, 4:5], s[:, 5:6]
+    A_u, A_r, b, h = row(c, G[..., 0], G[..., 1], G[..., 2], h_xpsi, 0.0, h_psipsi, np.cos(psi)[:, None],
+                         np.sin(psi)[:, None], u, v, r, *sway(u, v, r))
+    return Rows(np.stack([A_u, A_r], axis=-1), b, c, h)

@@ -88,14 +88,13 @@ def test_plain_rows_are_the_papers_condition_21_22():
                                      {"current": (0.05, 2.8)}, {"lag_time_constant": 0.0},
                                      {"include_domain": False, "current": "robust", "delta_max": 0.05}])
 def test_compiled_rows_equal_the_numpy_rows(options):
-    """The numba loop over states (the default with numba) and the numpy path: one formula, same rows."""
-    from viable_marine_env.kernel_ops import compiled_scalar_ops
+    """The compiled loop over the states and the numpy reference of tests/reference_filter.py: one formula,
+    same rows."""
+    from .reference_filter import rows as reference_rows
 
-    if compiled_scalar_ops() is None:
-        pytest.skip("numba is not installed (or VIABLE_MARINE_JIT=0): the numpy path is the only one")
     states, _ = _states(5000, seed=3)
     model = MarineConstraintModel(**options)
-    for fast, ref in zip(model.rows(states), model.rows(states, accelerate=False)):
+    for fast, ref in zip(model.rows(states), reference_rows(model, states)):
         assert fast.shape == ref.shape
         # c_j near the poles of tan(psi -+ alpha) is large: compare relative to its size
         np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-12)
