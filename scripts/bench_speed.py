@@ -251,27 +251,31 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
 def training_throughput(timesteps: int, repeats: int, scenarios=("nominal", "realistic")) -> dict:
     """PPO steps per second (16 native envs) with and without the QP filter in the loop, per scenario
     (``"realistic"``: ``uncertainty="realistic"``, where the filter is the robust one): medians of interleaved
-    runs, who runs first alternating."""
+    runs, who runs first alternating. Also per CPU-second of this process (``time.process_time``, all its
+    threads): on a machine other jobs load, wall time counts their share too, CPU time much less."""
     import tempfile
 
     from agents.train import SCENARIOS, train
 
     runs = [(scenario, flt) for scenario in scenarios if scenario in SCENARIOS for flt in ("none", "qp")]
     times = {run: [] for run in runs}
+    cpu = {run: [] for run in runs}
     with tempfile.TemporaryDirectory() as tmp:
         for scenario, flt in runs:  # untimed: compilation and torch's first calls
             train("ppo", flt, seed=0, timesteps=2048, n_envs=16, scenario=scenario,
                   out=Path(tmp) / f"warmup_{scenario}_{flt}")
         for r in range(repeats):
             for scenario, flt in (runs if r % 2 == 0 else runs[::-1]):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 train("ppo", flt, seed=r, timesteps=timesteps, n_envs=16, scenario=scenario,
                       out=Path(tmp) / f"{scenario}_{flt}{r}")
                 times[(scenario, flt)].append(timesteps / (time.perf_counter() - t))
+                cpu[(scenario, flt)].append(timesteps / (time.process_time() - c))
     out = {}
     for (scenario, flt), values in times.items():
-        out[f"PPO steps/s {scenario} {'with QP filter' if flt == 'qp' else 'without filter'}"] = float(
-            np.median(values))
+        label = "with QP filter" if flt == "qp" else "without filter"
+        out[f"PPO steps/s {scenario} {label}"] = float(np.median(values))
+        out[f"PPO steps per CPU-s {scenario} {label}"] = float(np.median(cpu[(scenario, flt)]))
     return out
 
 
@@ -344,8 +348,11 @@ def main(argv=None) -> None:
                             ("realistic", "the robust QP filter (uncertainty='realistic')")):
         if f"PPO steps/s {scenario} without filter" in t:
             bare, filtered = t[f"PPO steps/s {scenario} without filter"], t[f"PPO steps/s {scenario} with QP filter"]
+            bare_cpu = t[f"PPO steps per CPU-s {scenario} without filter"]
+            filtered_cpu = t[f"PPO steps per CPU-s {scenario} with QP filter"]
             lines.append(f"| PPO training (16 native envs), without / with {label} in the loop | {bare:,.0f} / "
-                         f"{filtered:,.0f} steps/s | {filtered / bare * 100:.0f}% |")
+                         f"{filtered:,.0f} steps/s ({bare_cpu:,.0f} / {filtered_cpu:,.0f} per CPU-s) | "
+                         f"{filtered / bare * 100:.0f}% ({filtered_cpu / bare_cpu * 100:.0f}% per CPU-s) |")
     command = "python -m scripts.bench_speed " + " ".join(argv if argv is not None else sys.argv[1:])
     lines += ["", f"Command: `{command.strip()}`. Medians of repeats; the problem mix of the solver rows: "
               f"{f['status mix (inactive, active, infeasible)']} (inactive, active, infeasible) from states in K "
