@@ -14,6 +14,10 @@ When the polygon is empty, :func:`least_violation` solves the small LP
 ``min_w max_j (A_j w - b_j) / ||A_j||`` over the box exactly (vertex enumeration in (w, t)), and
 the relaxed QP (every row loosened by that least violation) gives the command closest to w_cmd
 among the least-violating ones.
+
+Each method is written once, in one compiled loop, :func:`decide` (the QP, the LP, the filter's decision
+and its diagnostics); :func:`solve_batch` and :func:`least_violation` are that loop in one mode. A numpy
+reference of each lives in ``tests/reference_filter.py``, where it checks this one.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = ["QPSolution", "solve_batch", "solve_qpsolvers", "least_violation", "stack_bounds", "meets_rows",
-           "check_solver_options", "FilterStatus", "INACTIVE", "ACTIVE", "INFEASIBLE", "OSQP_TIGHT", "ANSWER_TOL"]
+           "check_solver_options", "decide", "pack_parameters", "FilterStatus", "INACTIVE", "ACTIVE", "INFEASIBLE",
+           "OSQP_TIGHT", "ANSWER_TOL"]
 
 
 class FilterStatus(IntEnum):
