@@ -347,12 +347,17 @@ def decide(A, b, w_cmd, par, tol, mode, relaxed, triples, w, status, invalid, ba
         u_applied[i, 0], u_applied[i, 1] = w0, w1
 
 
+# placeholders for the arrays a mode does not write (never written: shared)
 _NONE_F, _NONE_B, _NONE_I = np.empty((1, 1)), np.empty((1, 1), dtype=np.bool_), np.empty(1, dtype=np.int8)
+_NONE_F1, _NONE_B1 = _NONE_F[0], _NONE_B[0]
 
 
 def pack_parameters(weights, low, high) -> np.ndarray:
     """``(W_0, W_1, low_0, low_1, high_0, high_1)`` as :func:`decide`'s ``par``: ``(1, 6)`` for ``(2,)`` inputs,
     ``(N, 6)`` if any is ``(N, 2)``."""
+    if (type(weights) is np.ndarray and type(low) is np.ndarray and type(high) is np.ndarray  # noqa: E721
+            and weights.shape == low.shape == high.shape == (2,)):  # the common case, without broadcasting
+        return np.concatenate((weights, low, high)).astype(float, copy=False).reshape(1, 6)
     parts = [np.asarray(v, dtype=float) for v in (weights, low, high)]
     n = max(1 if p.ndim == 1 else p.shape[0] for p in parts)
     return np.ascontiguousarray(np.concatenate([np.broadcast_to(p, (n, 2)) for p in parts], axis=1))
@@ -377,10 +382,17 @@ def solve_batch(A, b, w_cmd, weights, low, high, tol: float = FEAS_TOL) -> QPSol
     status = np.empty(n, dtype=np.int8)
     active = np.empty((n, J + 4), dtype=np.bool_)
     mult = np.empty((n, J + 4))
-    decide(A, b, w_cmd, pack_parameters(weights, low, high), float(tol), MODE_QP, False, _triples(J + 4), w, status,
-           _NONE_B[0], _NONE_B[0], _NONE_I, _NONE_F[0], active, mult, _NONE_F, _NONE_B, _NONE_F[0], _NONE_B[0],
-           _NONE_F, _NONE_F)
+    _solve_entry(A, b, w_cmd, pack_parameters(weights, low, high), float(tol), _triples(J + 4), w, status, active,
+                 mult)
     return QPSolution(w, status, active, mult)
+
+
+@_jit
+def _solve_entry(A, b, w_cmd, par, tol, triples, w, status, active, mult):  # pragma: no cover - compiled by numba
+    """:func:`decide` in ``MODE_QP`` with its unused arrays made here (ten arguments from Python, not 22)."""
+    none_f, none_b, none_i = np.empty((1, 1)), np.empty((1, 1), dtype=np.bool_), np.empty(1, dtype=np.int8)
+    decide(A, b, w_cmd, par, tol, MODE_QP, False, triples, w, status, none_b[0], none_b[0], none_i, none_f[0], active,
+           mult, none_f, none_b, none_f[0], none_b[0], none_f, none_f)
 
 
 @lru_cache(maxsize=16)
@@ -409,8 +421,8 @@ def least_violation(A, b, low, high) -> tuple[np.ndarray, np.ndarray]:
     n, J = b.shape
     t_star, w_star = np.empty(n), np.empty((n, 2))
     decide(A, b, np.zeros((n, 2)), pack_parameters(np.ones(2), low, high), FEAS_TOL, MODE_LP, False,
-           _triples(J + 4), w_star, _NONE_I, _NONE_B[0], _NONE_B[0], _NONE_I, t_star, _NONE_B, _NONE_F, _NONE_F,
-           _NONE_B, _NONE_F[0], _NONE_B[0], _NONE_F, _NONE_F)
+           _triples(J + 4), w_star, _NONE_I, _NONE_B1, _NONE_B1, _NONE_I, t_star, _NONE_B, _NONE_F, _NONE_F,
+           _NONE_B, _NONE_F1, _NONE_B1, _NONE_F, _NONE_F)
     return t_star, w_star
 
 
