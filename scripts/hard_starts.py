@@ -150,7 +150,7 @@ def evaluate_rows(out: Path, starts: np.ndarray, names: list[str]) -> list[dict[
 
 def _kinematic_headings(basin, starts: np.ndarray, dt: float = 0.05, horizon: float = 30.0) -> np.ndarray:
     """|psi| of the basin's policy on the kinematic model from ``starts`` until G, ``(steps, N)`` (NaN after G)."""
-    from viable_marine_env.reachability import _arc, _in_goal
+    from viable_marine_env.reachability import kinematic_arc, in_goal_set
 
     policy = basin.policy()
     eta = starts[:, :3].copy()
@@ -158,13 +158,13 @@ def _kinematic_headings(basin, starts: np.ndarray, dt: float = 0.05, horizon: fl
     out = []
     done = np.zeros(len(eta), bool)
     for _ in range(int(round(horizon / dt))):
-        done |= _in_goal(eta, basin.problem)
+        done |= in_goal_set(eta, basin.problem)
         out.append(np.where(done, np.nan, np.abs(eta[:, 2])))
         if done.all():
             break
         previous = policy.command_index(eta, previous)
         u, r = policy.commands[previous, 0], policy.commands[previous, 1]
-        eta = np.where(done[:, None], eta, _arc(eta, u, r, 0.0, 0.0, dt))
+        eta = np.where(done[:, None], eta, kinematic_arc(eta, u, r, 0.0, 0.0, dt))
     return np.array(out)
 
 

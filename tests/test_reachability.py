@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from viable_marine_env.reachability import (CaptureBasin, Grid, ViabilityKernel, _in_goal, k_margin,
+from viable_marine_env.reachability import (CaptureBasin, Grid, ViabilityKernel, in_goal_set, k_margin,
                                             simulate_kinematic)
 from viable_marine_env.viability import sample_viable_states
 
@@ -36,7 +36,7 @@ def starts():
 
 def test_goal_nodes_have_time_zero(coarse):
     nodes = coarse.grid.nodes()
-    goal = _in_goal(nodes, coarse.problem) & (k_margin(nodes, coarse.problem) >= 0)
+    goal = in_goal_set(nodes, coarse.problem) & (k_margin(nodes, coarse.problem) >= 0)
     assert goal.sum() > 50  # the grid resolves G
     assert np.all(coarse.time.ravel()[goal] == 0.0)
     assert np.all(coarse.time.ravel()[~goal] > 0.0)

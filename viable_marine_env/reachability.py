@@ -60,6 +60,7 @@ from .task import decode_observation, make_task_kernel
 from .viability import viability_constraints
 
 __all__ = ["CaptureBasin", "ViabilityKernel", "BasinPolicy", "ReachProblem", "Grid", "simulate_kinematic",
+           "kinematic_arc", "in_goal_set",
            "RESOLUTIONS", "default_cache_dir"]
 
 #: named resolutions: (h [m] in x and y, dpsi [rad])
@@ -262,7 +263,9 @@ def _foot_tables(grid: Grid, problem: ReachProblem, controls: np.ndarray, curren
     return np.ascontiguousarray(base.astype(np.int64)), np.ascontiguousarray(frac)
 
 
-def _in_goal(eta: np.ndarray, problem: ReachProblem) -> np.ndarray:
+def in_goal_set(eta: np.ndarray, problem: ReachProblem) -> np.ndarray:
+    """Whether each pose ``(N, 3)`` is in the goal set G of ``problem`` (on the goal circle within its tolerance,
+    facing the target)."""
     rng = np.hypot(eta[:, 0], eta[:, 1])
     heading = kernel_ops.ARRAY.wrap(eta[:, 2] - np.arctan2(-eta[:, 1], -eta[:, 0]))
     return (np.abs(rng - problem.d) <= problem.goal_tolerance) & (np.abs(heading) <= problem.heading_tolerance)
@@ -428,7 +431,7 @@ class CaptureBasin(_GridResult):
         grid = Grid.covering(problem.sensor, problem.h, problem.dpsi, problem.y_max)
         nodes = grid.nodes()
         in_k = (k_margin(nodes, problem) >= 0).reshape(grid.shape)
-        goal = (_in_goal(nodes, problem).reshape(grid.shape)) & in_k
+        goal = (in_goal_set(nodes, problem).reshape(grid.shape)) & in_k
         v = np.ones(grid.shape)
         v[goal] = 0.0
         active = in_k & ~goal
@@ -473,7 +476,7 @@ class CaptureBasin(_GridResult):
         """
         eta, single = _check_states(states)
         t = _kruzkov_time(self.grid.interpolate(self.kruzkov, eta, outside=1.0), self.problem)
-        t = np.where(_in_goal(eta, self.problem), 0.0, t)
+        t = np.where(in_goal_set(eta, self.problem), 0.0, t)
         t = np.where(k_margin(eta, self.problem) >= 0, t, np.inf)  # never in the basin off K
         t = np.where(np.isfinite(eta).all(axis=1), t, np.inf)
         return float(t[0]) if single else t
@@ -563,7 +566,7 @@ class BasinPolicy:
         n, m = len(eta), len(self.commands)
         e = np.repeat(eta, m, axis=0)
         u, r = np.tile(self.commands[:, 0], n), np.tile(self.commands[:, 1], n)
-        return _arc(e, u, r, cx, cy, tau)
+        return kinematic_arc(e, u, r, cx, cy, tau)
 
     def scores(self, eta: np.ndarray) -> np.ndarray:
         """``lookahead + T(end pose)`` of every command, (N, number of commands); with a robust basin
@@ -600,7 +603,7 @@ class BasinPolicy:
                 m[:, self._rest] += 1e-9  # ties to rest
             best[stuck] = np.argmax(m, axis=1)
         if len(self._rest):
-            best[_in_goal(eta, self.basin.problem)] = self._rest[0]
+            best[in_goal_set(eta, self.basin.problem)] = self._rest[0]
         return best
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -743,7 +746,7 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
     for step in range(steps + 1):
         zero = np.zeros(n)
         obs, *_ = evaluate(eta[:, 0], eta[:, 1], eta[:, 2], u, zero, r, np.full(n, cx), np.full(n, cy))
-        now_goal = _in_goal(eta, goal_problem) & ~left
+        now_goal = in_goal_set(eta, goal_problem) & ~left
         newly = now_goal & ~reached
         t_goal[newly] = step * dt
         reached |= now_goal
@@ -757,24 +760,24 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
         if worst:  # the direction that leaves the largest time after this period
             scores = []
             for d in dirs:
-                end = _arc(eta, u, r, d[0], d[1], dt)
+                end = kinematic_arc(eta, u, r, d[0], d[1], dt)
                 scores.append(basin.time_to_goal(end))
             pick = dirs[np.argmax(np.stack(scores, axis=1), axis=1)]
             dcx, dcy = pick[:, 0], pick[:, 1]
         else:
             dcx, dcy = np.full(n, cx), np.full(n, cy)
         for sub in range(1, substeps + 1):
-            pose = _arc(eta, u, r, dcx, dcy, dt * sub / substeps)
+            pose = kinematic_arc(eta, u, r, dcx, dcy, dt * sub / substeps)
             out = (k_margin(pose, goal_problem) < 0) & alive
             left |= out
             alive &= ~out
-        eta = np.where(alive[:, None], _arc(eta, u, r, dcx, dcy, dt), eta)
-    in_goal_end = _in_goal(eta, goal_problem) & ~left
+        eta = np.where(alive[:, None], kinematic_arc(eta, u, r, dcx, dcy, dt), eta)
+    in_goal_end = in_goal_set(eta, goal_problem) & ~left
     return {"reached": reached, "left_K": left, "in_goal_end": in_goal_end, "time_to_goal": t_goal,
             "final": eta}
 
 
-def _arc(eta, u, r, cx, cy, tau):
+def kinematic_arc(eta, u, r, cx, cy, tau):
     """Pose after holding (u, r) for tau in a constant current (exact)."""
     x, y, psi = eta[:, 0], eta[:, 1], eta[:, 2]
     turn = r * tau
