@@ -203,11 +203,12 @@ class CurriculumVectorEnv(ViableMarineVectorEnv):
             raise ValueError(f"the curriculum's pool has {int(bad.sum())} states outside K of this env's sensor")
         self.curriculum = curriculum
 
-    def _reset_envs(self, indices: np.ndarray, states: np.ndarray | None = None):
-        if states is None and len(indices):
+    def _begin(self, idx: np.ndarray, outputs: tuple, states: np.ndarray | None = None, new_episode: bool = True):
+        # every episode start (reset and autoreset) goes through _begin: draw its pose from the curriculum
+        if new_episode and states is None and len(idx):
             states = np.zeros((self.num_envs, 6))
-            states[indices] = self.curriculum.draw(len(indices))
-        return super()._reset_envs(indices, states)
+            states[idx] = self.curriculum.draw(len(idx))
+        return super()._begin(idx, outputs, states, new_episode)
 
     def step(self, actions):
         self.curriculum.steps += self.num_envs
