@@ -39,7 +39,7 @@ from .paper_laws import viable_command
 from viable_marine_env.dynamics import make_derivative
 from viable_marine_env.params import SensorParams, TaskParams, VehicleParams
 from viable_marine_env.uncertainty import MeasurementError, ModelUncertainty
-from viable_marine_env.viability import (CONSTRAINT_NAMES, NUM_PAPER_CONSTRAINTS, constraint_derivatives,
+from viable_marine_env.viability import (CONSTRAINT_NAMES, NUM_PAPER_CONSTRAINTS,
                                          make_bounded_derivative_kernel, make_derivative_kernel)
 
 __all__ = ["Rows", "ConstraintModel", "MarineConstraintModel"]
@@ -183,43 +183,31 @@ class MarineConstraintModel:
         self.command_high = np.array([u_max, r_max])
         self._key = self._make_key()  # the kernels' parameters: fixed at construction (build a new model)
 
-    def rows(self, states: np.ndarray, accelerate: bool | None = None) -> Rows:
+    def rows(self, states: np.ndarray) -> Rows:
         """The rows of eq. (21)-(22)/(31) generalised to all of K (docs/filter.md), for states ``(N, 6)``.
 
         Every ``c_j`` is affine in x and y: its Hessian has only the entries ``h_xpsi`` and
         ``h_psipsi``, so with ``q = (x', y', psi')`` through the water, ``H q = (h_xpsi q_psi, 0,
         h_xpsi q_x + h_psipsi q_psi)`` and the xy-block of H is zero (the current's quadratic terms vanish).
 
-        :param accelerate: the numba-compiled loop over the states (default: when numba is installed;
-            it saves the ~100 us of numpy calls per batch that dominate small batches); ``False``: numpy
+        One loop over the states (:func:`_row_loop`), compiled by numba; under ``VIABLE_MARINE_JIT=0`` the same
+        loop runs in Python (slowly). A numpy reference of the nominal rows lives in ``tests/reference_filter.py``.
         """
         s = np.asarray(states, dtype=float)
-        J = len(self.row_names)
-        kernel = self.compiled_rows() if accelerate in (None, True) else None
-        if accelerate and kernel is None:
-            raise ValueError("accelerate=True needs numba: pip install numba (or leave accelerate=None)")
         if s.ndim != 2 or s.shape[1] != 6:
             raise ValueError(f"states must have shape (N, 6) [x, y, psi, u_r, v_r, r], got {s.shape}")
-        if kernel is None and self.robust:
-            kernel = self.compiled_rows()
-            if kernel is None:
-                raise ValueError("the robust rows (model or measurement error) need numba: pip install numba")
-        if kernel is not None:
-            n = len(s)
-            A, b, c, h = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
-            kernel(np.ascontiguousarray(s), A, b, c, h)
-            return Rows(A, b, c, h)
-        row, sway = _make_row_kernel(*self._kernel_key(), ops=kernel_ops.ARRAY)
-        c, G, h_xpsi, h_psipsi = (part[:, :J] for part in constraint_derivatives(s[:, :3], self.sensor))
-        psi, u, v, r = s[:, 2], s[:, 3:4], s[:, 4:5], s[:, 5:6]
-        A_u, A_r, b, h = row(c, G[..., 0], G[..., 1], G[..., 2], h_xpsi, 0.0, h_psipsi, np.cos(psi)[:, None],
-                             np.sin(psi)[:, None], u, v, r, *sway(u, v, r))
-        return Rows(np.stack([A_u, A_r], axis=-1), b, c, h)
+        J = len(self.row_names)
+        n = len(s)
+        A, b, c, h = np.empty((n, J, 2)), np.empty((n, J)), np.empty((n, J)), np.empty((n, J))
+        _row_loop(self._kernel_key(), kernel_ops.compiled_scalar_ops() is not None)(np.ascontiguousarray(s), A, b, c, h)
+        return Rows(A, b, c, h)
 
     def compiled_rows(self):
         """The numba-compiled ``rows(S, A, b, values, barrier)`` loop filling preallocated arrays, or None
         without numba (a :class:`~safety_filter.QPSafetyFilter` fuses it with its solve when present)."""
-        return _compiled_rows(self._kernel_key())
+        if kernel_ops.compiled_scalar_ops() is None:
+            return None
+        return _row_loop(self._kernel_key(), True)
 
     def _kernel_key(self) -> tuple:
         return self._key
@@ -234,7 +222,7 @@ class MarineConstraintModel:
 
     @property
     def robust(self) -> bool:
-        """Whether the rows allow for model or measurement error (then they need the compiled loop)."""
+        """Whether the rows allow for model or measurement error (the tightened rows)."""
         return bool(np.any(self.state_radii > 0) or not self.model_uncertainty.is_zero or self.domain_margin > 0
                     or self.constraint_form != "paper")
 
@@ -339,9 +327,10 @@ def _make_row_kernel(vehicle: VehicleParams, sensor: SensorParams, J: int, tau: 
     return ops.jit(row), ops.jit(sway)
 
 
-@lru_cache(maxsize=32)
-def _compiled_rows(key: tuple):
-    """The numba-compiled loop of :meth:`MarineConstraintModel.rows` over the states, or None without numba.
+@lru_cache(maxsize=64)
+def _row_loop(key: tuple, compiled: bool):
+    """The loop of :meth:`MarineConstraintModel.rows` over the states, numba-compiled (``compiled``) or the same
+    code in Python (the scalar namespace of :mod:`viable_marine_env.kernel_ops`, ``VIABLE_MARINE_JIT=0``).
 
     With a measurement or tracking error (``state_radii > 0``) every row is tightened by how much it can
     change over the box of states around the estimate: for each component ``k`` of the state, the row is
@@ -351,9 +340,7 @@ def _compiled_rows(key: tuple):
     headings are kept inside the domain, off the poles of tan (the bounded forms have none). The domain row's value is raised by ``domain_margin``'s
     worth (see :class:`MarineConstraintModel`).
     """
-    ops = kernel_ops.compiled_scalar_ops()
-    if ops is None:
-        return None
+    ops = kernel_ops.compiled_scalar_ops() if compiled else kernel_ops.SCALAR
     vehicle, sensor, J = key[0], key[1], key[2]
     u_max, r_max = key[12], key[13]
     radii = np.array(key[16], dtype=np.float64)
@@ -388,37 +375,29 @@ def _compiled_rows(key: tuple):
     c5_offset = (psi_max ** 2 - (psi_max - domain_margin) ** 2) / (2.0 * psi_max)
     perturbed = bool(np.any(radii > 0))
 
-    def one(S_i, A, b, values, barrier, i):
-        x, y, psi, u, v, r = S_i[0], S_i[1], S_i[2], S_i[3], S_i[4], S_i[5]
-        c, d = derivatives(x, y, psi)
-        sin, cos = sincos(psi)
-        v_dot, v_rad = sway(u, v, r)
-        for j in range(J):
-            g = d[j]
-            c_j = c[j] + (c5_offset if j == 4 else 0.0)
-            A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos, sin, u, v, r, v_dot, v_rad)
-            A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
-            values[i, j], barrier[i, j] = c[j], h_j
-
-    one = ops.jit(one)
-
     def rows(S, A, b, values, barrier):
+        # one loop, every evaluation in scalars: a call per state with array arguments (the earlier helper) cost
+        # as much as the rows themselves
         n = S.shape[0]
-        for i in range(n):
-            one(S[i], A, b, values, barrier, i)
-        if not perturbed:
-            return
         tight = np.zeros(J)
-        A_p, b_p = np.empty((1, J, 2)), np.empty((1, J))
-        val_p, bar_p = np.empty((1, J)), np.empty((1, J))
-        s_p = np.empty(6)
         worst = np.zeros(J)
         for i in range(n):
-            tight[:] = 0.0
+            x, y, psi, u, v, r = S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5]
+            c, d = derivatives(x, y, psi)
+            sin, cos = sincos(psi)
+            v_dot, v_rad = sway(u, v, r)
+            for j in range(J):
+                g = d[j]
+                c_j = c[j] + (c5_offset if j == 4 else 0.0)
+                A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos, sin, u, v, r, v_dot, v_rad)
+                A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
+                values[i, j], barrier[i, j] = c[j], h_j
+            if not perturbed:
+                continue
+            for j in range(J):
+                tight[j] = 0.0
             # the barrier h = c + tau c' is linear in the velocities: their share of the tightening is exact
             if not whole_row and tau > 0.0:
-                c, d = derivatives(S[i, 0], S[i, 1], S[i, 2])
-                sin, cos = sincos(S[i, 2])
                 for j in range(J):
                     G_x, G_y, g_r = d[j][0], d[j][1], d[j][2]
                     tight[j] += tau * (abs(G_x * cos + G_y * sin) * radii[3] + abs(-G_x * sin + G_y * cos) * radii[4]
@@ -426,20 +405,30 @@ def _compiled_rows(key: tuple):
             for k in range(6 if whole_row else 3):
                 if radii[k] == 0.0:
                     continue
-                worst[:] = 0.0
+                for j in range(J):
+                    worst[j] = 0.0
                 for sign in (-1.0, 1.0):
-                    for m in range(6):
-                        s_p[m] = S[i, m]
-                    s_p[k] += sign * radii[k]
+                    step = sign * radii[k]
+                    x_p = x + step if k == 0 else x
+                    y_p = y + step if k == 1 else y
+                    psi_p = psi + step if k == 2 else psi
+                    u_p = u + step if k == 3 else u
+                    v_p = v + step if k == 4 else v
+                    r_p = r + step if k == 5 else r
                     if k == 2 and not bounded:  # the paper's forms: stay off the poles, where the truth is not
-                        s_p[2] = min(max(s_p[2], -psi_edge), psi_edge)
-                    one(s_p, A_p, b_p, val_p, bar_p, 0)
+                        psi_p = min(max(psi_p, -psi_edge), psi_edge)
+                    c_p, d_p = derivatives(x_p, y_p, psi_p)
+                    sin_p, cos_p = sincos(psi_p)
+                    v_dot_p, v_rad_p = sway(u_p, v_p, r_p)
                     for j in range(J):
+                        g = d_p[j]
+                        c_j = c_p[j] + (c5_offset if j == 4 else 0.0)
+                        A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos_p, sin_p, u_p, v_p, r_p,
+                                                 v_dot_p, v_rad_p)
                         if whole_row:
-                            growth = (abs(A_p[0, j, 0] - A[i, j, 0]) * u_max
-                                      + abs(A_p[0, j, 1] - A[i, j, 1]) * r_max - (b_p[0, j] - b[i, j]))
+                            growth = abs(A_u - A[i, j, 0]) * u_max + abs(A_r - A[i, j, 1]) * r_max - (b_j - b[i, j])
                         else:
-                            growth = bar_p[0, j] - barrier[i, j]
+                            growth = h_j - barrier[i, j]
                         if growth > worst[j]:
                             worst[j] = growth
                 for j in range(J):

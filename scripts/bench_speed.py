@@ -4,6 +4,7 @@ with and without the filter in the loop (still water, and ``uncertainty="realist
 
     python -m scripts.bench_speed --out results/speed            # about 15 minutes (2 cores)
     python -m scripts.bench_speed --quick                        # a smaller budget, about 3 minutes
+    python -m scripts.bench_speed --vector-only --quick          # the native vector env's rows only
 
 Machines here are shared and noisy: read the ratios (measured in the same run), not the absolute times.
 """
@@ -81,25 +82,21 @@ def sync_pure_python(n: int, steps: int) -> float:
 
 
 def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
-    """Env-steps per second of the native vector env (compiled loop and numpy) and of SyncVectorEnv."""
+    """Env-steps per second of the native vector env (its compiled loops) and of SyncVectorEnv, random actions."""
     import gymnasium as gym
 
     from viable_marine_env import ViableMarineVectorEnv
-    from viable_marine_env.kernel_ops import compiled_scalar_ops
 
     out = {}
-    modes = [("native", True), ("native numpy", False)] if compiled_scalar_ops() else [("native numpy", False)]
     for n in sizes:
         steps = max(5, budget // n)
         actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
-        for label, accelerate in modes:
-            env = ViableMarineVectorEnv(n, accelerate=accelerate)
-            env.reset(seed=0)
-            env.step(actions[0])
-            # at small N each step costs Python (~1 ms on the numpy path): a shorter run suffices
-            run = actions[: max(5, min(steps, (20_000 if accelerate else 2_000)))]
-            out[f"{label} N={n}"] = n * len(run) / _median_time(lambda env=env, run=run: [env.step(a) for a in run],
-                                                                 repeats)
+        env = ViableMarineVectorEnv(n)
+        env.reset(seed=0)
+        env.step(actions[0])
+        run = actions[: max(5, min(steps, 20_000))]  # at small N each step costs Python: a shorter run suffices
+        out[f"native N={n}"] = n * len(run) / _median_time(lambda env=env, run=run: [env.step(a) for a in run],
+                                                           repeats)
         if n in sync_sizes:
             sync = gym.vector.SyncVectorEnv([lambda: gym.make("ViableMarine-v0") for _ in range(n)])
             sync.reset(seed=0)
@@ -108,30 +105,54 @@ def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
     return out
 
 
-def vector_kernel_share(n: int, steps: int) -> dict:
-    """Seconds per vehicle-step of the native vector env's compiled physics loop alone, and of its whole step."""
+def vector_kernel_share(n: int, steps: int, repeats: int = 5) -> dict:
+    """CPU seconds per vehicle-step of the native vector env's compiled step loop alone (physics, bookkeeping,
+    infos) and of its whole step (with the restarts of the finished sub-envs and the Python around them),
+    random actions, medians of ``repeats`` runs of ``steps`` steps. CPU time (``time.process_time``) of this
+    single-threaded process: on a loaded machine it counts what the step costs, not the time it waited."""
     from viable_marine_env import ViableMarineVectorEnv
 
     env = ViableMarineVectorEnv(n)
-    if env._batch is None:
-        return {}
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
     env.step(actions[0])
-    kernel, inside = env._batch, [0.0]
+    kernel, inside = env._kernel, [0.0]
 
     def timed(*args):
-        t = time.perf_counter()
-        kernel(*args)
-        inside[0] += time.perf_counter() - t
+        t = time.process_time()
+        result = kernel(*args)
+        inside[0] += time.process_time() - t
+        return result
 
-    env._batch = timed
-    t = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    total = time.perf_counter() - t
-    return {f"physics loop alone N={n} [s per vehicle-step]": inside[0] / (steps * n),
-            f"whole step N={n} [s per vehicle-step]": total / (steps * n)}
+    env._kernel = timed
+    alone, whole, ended = [], [], 0
+    for _ in range(repeats):
+        inside[0] = 0.0
+        t = time.process_time()
+        for a in actions:
+            _, _, terminated, truncated, _ = env.step(a)
+            ended += int(np.count_nonzero(terminated | truncated))
+        whole.append((time.process_time() - t) / (steps * n))
+        alone.append(inside[0] / (steps * n))
+    return {f"step loop alone N={n} [s per vehicle-step]": float(np.median(alone)),
+            f"whole step N={n} [s per vehicle-step]": float(np.median(whole)),
+            f"episodes ended per step N={n}": ended / (repeats * steps)}
+
+
+def _vector_rows(v: dict) -> list[str]:
+    """The table rows of the native vector env."""
+    lines = []
+    for n in (1, 64, 1024, 4096):
+        sync = v.get(f"SyncVectorEnv N={n}")
+        lines.append(f"| native vector env, N = {n} | {v[f'native N={n}']:,.0f} steps/s | "
+                     + (f"{v[f'native N={n}'] / sync:.0f}x SyncVectorEnv ({sync:,.0f} steps/s) |" if sync else " |"))
+    alone, whole = v["step loop alone N=1024 [s per vehicle-step]"], v["whole step N=1024 [s per vehicle-step]"]
+    lines.append(f"| native vector env N = 1024, CPU time: the compiled step loop alone / the whole step "
+                 f"({v['episodes ended per step N=1024']:.1f} sub-envs restart per step) | "
+                 f"{alone * 1e6:.3f} / {whole * 1e6:.3f} us per vehicle-step ({1e-6 / whole:.2f} M steps/s) | "
+                 f"the rest of the step: {(whole - alone) * 1024 * 1e6:.0f} us per step, "
+                 f"{(whole / alone - 1) * 100:.0f}% of the loop |")
+    return lines
 
 
 def filtered_vector_throughput(sizes, budget: int, repeats: int) -> dict:
@@ -239,10 +260,9 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
     flt = QPSafetyFilter(model)
     for size in sizes:
         reps = max(3, 20000 // size)
-        for label, accelerate in (("compiled", None), ("numpy", False)):
-            t = _median_time(lambda: [solve_batch(rows.A[:size], rows.b[:size], commands[:size], weights, low, high,
-                                                  accelerate=accelerate) for _ in range(reps)], repeats)
-            out[f"solves/s {label} N={size}"] = size * reps / t
+        t = _median_time(lambda: [solve_batch(rows.A[:size], rows.b[:size], commands[:size], weights, low, high)
+                                  for _ in range(reps)], repeats)
+        out[f"solves/s compiled N={size}"] = size * reps / t
         t = _median_time(lambda: [flt.filter(states[:size], commands[:size]) for _ in range(max(1, reps // 4))],
                          repeats)
         out[f"filter calls (rows + solve) per state/s N={size}"] = size * max(1, reps // 4) / t
@@ -252,27 +272,31 @@ def filter_speed(problems: int, sizes, repeats: int) -> dict:
 def training_throughput(timesteps: int, repeats: int, scenarios=("nominal", "realistic")) -> dict:
     """PPO steps per second (16 native envs) with and without the QP filter in the loop, per scenario
     (``"realistic"``: ``uncertainty="realistic"``, where the filter is the robust one): medians of interleaved
-    runs, who runs first alternating."""
+    runs, who runs first alternating. Also per CPU-second of this process (``time.process_time``, all its
+    threads): on a machine other jobs load, wall time counts their share too, CPU time much less."""
     import tempfile
 
     from agents.train import SCENARIOS, train
 
     runs = [(scenario, flt) for scenario in scenarios if scenario in SCENARIOS for flt in ("none", "qp")]
     times = {run: [] for run in runs}
+    cpu = {run: [] for run in runs}
     with tempfile.TemporaryDirectory() as tmp:
         for scenario, flt in runs:  # untimed: compilation and torch's first calls
             train("ppo", flt, seed=0, timesteps=2048, n_envs=16, scenario=scenario,
                   out=Path(tmp) / f"warmup_{scenario}_{flt}")
         for r in range(repeats):
             for scenario, flt in (runs if r % 2 == 0 else runs[::-1]):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 train("ppo", flt, seed=r, timesteps=timesteps, n_envs=16, scenario=scenario,
                       out=Path(tmp) / f"{scenario}_{flt}{r}")
                 times[(scenario, flt)].append(timesteps / (time.perf_counter() - t))
+                cpu[(scenario, flt)].append(timesteps / (time.process_time() - c))
     out = {}
     for (scenario, flt), values in times.items():
-        out[f"PPO steps/s {scenario} {'with QP filter' if flt == 'qp' else 'without filter'}"] = float(
-            np.median(values))
+        label = "with QP filter" if flt == "qp" else "without filter"
+        out[f"PPO steps/s {scenario} {label}"] = float(np.median(values))
+        out[f"PPO steps per CPU-s {scenario} {label}"] = float(np.median(cpu[(scenario, flt)]))
     return out
 
 
@@ -280,14 +304,23 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("results/speed"))
+    parser.add_argument("--vector-only", action="store_true",
+                        help="only the native vector env's rows (throughput and the step's split; a few minutes)")
     args = parser.parse_args(argv)
     q = args.quick
+    if args.vector_only:
+        v = vector_throughput((1, 64, 1024, 4096), 50_000 if q else 400_000, 3 if q else 5, sync_sizes=(1, 64, 1024))
+        v.update(vector_kernel_share(1024, 100 if q else 300, 3 if q else 7))
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "speed_vector.json").write_text(json.dumps(v, indent=2))
+        print("\n".join(["| Measurement | Value | Ratio |", "|---|---|---|"] + _vector_rows(v)))
+        return
     results = {}
     results["env"] = env_step_times(2000 if q else 20000, 3 if q else 7)
     results["env"]["ViableMarine-v0 raw, pure Python (VIABLE_MARINE_JIT=0)"] = env_step_pure_python(2000 if q else 10000)
     results["vector"] = vector_throughput((1, 64, 1024, 4096), 50_000 if q else 400_000, 3 if q else 5,
                                           sync_sizes=(1, 64, 1024))
-    results["vector"].update(vector_kernel_share(1024, 50 if q else 300))
+    results["vector"].update(vector_kernel_share(1024, 100 if q else 300, 3 if q else 7))
     results["vector"]["SyncVectorEnv N=1024, pure Python single envs"] = sync_pure_python(1024, 5 if q else 20)
     results["vector"].update(filtered_vector_throughput((1024, 4096), 100_000 if q else 400_000, 3 if q else 5))
     results["filter"] = filter_speed(300 if q else 2000, (1, 64, 1024, 16384), 3 if q else 5)
@@ -304,29 +337,16 @@ def main(argv=None) -> None:
                  f"{e['ViableMarine-v0 make'] / e['Pendulum-v1 make']:.2f}x Pendulum |")
     pure = e["ViableMarine-v0 raw, pure Python (VIABLE_MARINE_JIT=0)"]
     lines.append(f"| ViableMarine-v0 raw step without numba | {pure * 1e6:.1f} us | {pure / e['Pendulum-v1 raw']:.2f}x Pendulum |")
-    for n in (1, 64, 1024, 4096):
-        row = f"| native vector env, N = {n} | "
-        if f"native N={n}" in v:
-            row += f"{v[f'native N={n}']:,.0f} steps/s (numpy path {v[f'native numpy N={n}']:,.0f}) | "
-        else:
-            row += f"{v[f'native numpy N={n}']:,.0f} steps/s (numpy) | "
-        sync = v.get(f"SyncVectorEnv N={n}")
-        best = v.get(f"native N={n}", v[f"native numpy N={n}"])
-        row += f"{best / sync:.0f}x SyncVectorEnv ({sync:,.0f} steps/s) |" if sync else " |"
-        lines.append(row)
-    if "physics loop alone N=1024 [s per vehicle-step]" in v:
-        alone, whole = v["physics loop alone N=1024 [s per vehicle-step]"], v["whole step N=1024 [s per vehicle-step]"]
-        lines.append(f"| native vector env N = 1024: the compiled physics loop alone / the whole step | "
-                     f"{alone * 1e6:.2f} / {whole * 1e6:.2f} us per vehicle-step | the loop alone would be "
-                     f"{1.0 / alone / v['SyncVectorEnv N=1024']:.0f}x SyncVectorEnv |")
+    lines += _vector_rows(v)
     sync_pure = v["SyncVectorEnv N=1024, pure Python single envs"]
     lines.append(f"| SyncVectorEnv N = 1024 of single envs without numba (VIABLE_MARINE_JIT=0) | {sync_pure:,.0f} steps/s | "
-                 f"native N = 1024 is {v.get('native N=1024', v['native numpy N=1024']) / sync_pure:.0f}x, "
-                 f"its numpy path {v['native numpy N=1024'] / sync_pure:.0f}x |")
+                 f"native N = 1024 is {v['native N=1024'] / sync_pure:.0f}x |")
     for n in (1024, 4096):
         bare, filtered = v[f"vector env N={n}"], v[f"filtered vector env N={n}"]
+        share = (1.0 / filtered - 1.0 / bare) * 1e6  # the filter's own time per filtered env-step
         lines.append(f"| native vector env N = {n}, bare / behind VectorSafetyFilterWrapper (QP), random actions | "
-                     f"{bare:,.0f} / {filtered:,.0f} steps/s | filtered {filtered / bare * 100:.0f}% |")
+                     f"{bare:,.0f} / {filtered:,.0f} steps/s | filtered {filtered / bare * 100:.0f}%; the filter's "
+                     f"share {share:.2f} us per state |")
     one, osqp = f["one filter call exact [s]"], f["one filter call osqp [s]"]
     lines.append(f"| one filter call, state (6,), command (2,), still water: exact / solver='osqp' | "
                  f"{one * 1e6:.1f} / {osqp * 1e6:.0f} us | {osqp / one:.0f}x faster |")
@@ -337,14 +357,17 @@ def main(argv=None) -> None:
                  f"{f['max |exact - daqp|']:.1e} / {f['max |exact - osqp default|']:.1e} (OSQP's median "
                  f"{f['median |exact - osqp default|']:.1e}) | |")
     for n in (1, 64, 1024, 16384):
-        lines.append(f"| batched exact solves, N = {n} | {f[f'solves/s compiled N={n}']:,.0f} /s (numpy path "
-                     f"{f[f'solves/s numpy N={n}']:,.0f} /s); whole filter {f[f'filter calls (rows + solve) per state/s N={n}']:,.0f} states/s | |")
+        lines.append(f"| batched exact solves, N = {n} | {f[f'solves/s compiled N={n}']:,.0f} /s; whole filter "
+                     f"{f[f'filter calls (rows + solve) per state/s N={n}']:,.0f} states/s | |")
     for scenario, label in (("nominal", "the QP filter"),
                             ("realistic", "the robust QP filter (uncertainty='realistic')")):
         if f"PPO steps/s {scenario} without filter" in t:
             bare, filtered = t[f"PPO steps/s {scenario} without filter"], t[f"PPO steps/s {scenario} with QP filter"]
+            bare_cpu = t[f"PPO steps per CPU-s {scenario} without filter"]
+            filtered_cpu = t[f"PPO steps per CPU-s {scenario} with QP filter"]
             lines.append(f"| PPO training (16 native envs), without / with {label} in the loop | {bare:,.0f} / "
-                         f"{filtered:,.0f} steps/s | {filtered / bare * 100:.0f}% |")
+                         f"{filtered:,.0f} steps/s ({bare_cpu:,.0f} / {filtered_cpu:,.0f} per CPU-s) | "
+                         f"{filtered / bare * 100:.0f}% ({filtered_cpu / bare_cpu * 100:.0f}% per CPU-s) |")
     command = "python -m scripts.bench_speed " + " ".join(argv if argv is not None else sys.argv[1:])
     lines += ["", f"Command: `{command.strip()}`. Medians of repeats; the problem mix of the solver rows: "
               f"{f['status mix (inactive, active, infeasible)']} (inactive, active, infeasible) from states in K "
