@@ -186,7 +186,8 @@ def decide(A, b, w_cmd, par, tol, mode, relaxed, triples, w, status, invalid, ba
                             a1 = (1.0 if kk == 2 else (-1.0 if kk == 3 else 0.0)) / s1
                             bj = hi0 if kk == 0 else (-lo0 if kk == 1 else (hi1 if kk == 2 else -lo1))
                         norm = np.sqrt(a0 * a0 + a1 * a1)
-                        if norm < 1e-12:  # 0 w <= b: always or never
+                        # a constant row (0 w <= b: always or never) by the row's own length, as the LP decides
+                        if j < J and np.sqrt(A[i, j, 0] * A[i, j, 0] + A[i, j, 1] * A[i, j, 1]) <= _ZERO_ROW:
                             Az[j, 0] = Az[j, 1] = 0.0
                             inv[j] = 0.0
                             if bj >= -tol:
@@ -264,7 +265,7 @@ def decide(A, b, w_cmd, par, tol, mode, relaxed, triples, w, status, invalid, ba
                 for j in range(J):
                     a0, a1 = A[i, j, 0], A[i, j, 1]
                     norm = np.sqrt(a0 * a0 + a1 * a1)
-                    usable[j] = norm > 1e-12
+                    usable[j] = norm > _ZERO_ROW
                     rn = 1.0 / norm if usable[j] else 0.0
                     P[j, 0], P[j, 1], P[j, 2] = a0 * rn, a1 * rn, -1.0
                     q[j] = b[i, j] * rn if usable[j] else np.inf

@@ -30,7 +30,7 @@ def solve_batch(A, b, w_cmd, weights, low, high, tol=FEAS_TOL) -> QPSolution:
     # z = sqrt(W) w: rows become A_j / sqrt(W); normalise each row to unit length
     Az = A / scale[:, None, :]
     norm = np.hypot(Az[..., 0], Az[..., 1])
-    zero = norm < _ZERO_ROW
+    zero = np.hypot(A[..., 0], A[..., 1]) <= _ZERO_ROW  # a constant row by its own length, as the LP decides
     inv = np.where(zero, 0.0, 1.0 / np.where(zero, 1.0, norm))
     Az = Az * inv[..., None]
     bz = np.where(zero, np.where(b >= -tol, np.inf, -np.inf), b * inv)  # 0 w <= b: always or never

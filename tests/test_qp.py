@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from safety_filter.model import MarineConstraintModel
@@ -131,6 +131,7 @@ row = st.floats(-3, 3, allow_nan=False)
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.tuples(row, row, st.floats(-1, 1, allow_nan=False)), min_size=1, max_size=6),
        st.tuples(st.floats(-1, 1), st.floats(-1, 1)))
+@example(rows=[(0.0, 1.0, 0.0), (0.0, 1e-12, -1.0)], command=(0.0, 0.0))  # a row of length exactly 1e-12: constant for both
 def test_properties_on_arbitrary_problems(rows, command):
     """Within bounds; every row met when feasible; optimal (no backend does better); infeasible agreed."""
     A = np.array([[r[:2] for r in rows]])
@@ -140,7 +141,7 @@ def test_properties_on_arbitrary_problems(rows, command):
     ref = solve_qpsolvers(A, b, w_cmd, WEIGHTS, LOW, HIGH, "quadprog")
     if sol.status[0] == INFEASIBLE:
         t_star, w_star = least_violation(A, b, LOW, HIGH)
-        constant_row_fails = np.any((np.linalg.norm(A[0], axis=1) < 1e-12) & (b[0] < 0))  # 0 w <= b < 0
+        constant_row_fails = np.any((np.linalg.norm(A[0], axis=1) <= 1e-12) & (b[0] < 0))  # 0 w <= b < 0
         assert (t_star[0] > -1e-9 or constant_row_fails) and np.all(w_star[0] >= LOW - 1e-12) and np.all(w_star[0] <= HIGH + 1e-12)
         if np.isfinite(ref).all():  # the backend found a point: it must violate (up to its tolerance)
             assert np.max(A[0] @ ref[0] - b[0]) > -1e-6
