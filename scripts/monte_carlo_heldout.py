@@ -25,9 +25,9 @@ from viable_marine_env import VehicleParams
 from viable_marine_env.uncertainty import REALISTIC_MEASUREMENT_ERROR, REALISTIC_UNCERTAINTY
 
 
-def plants() -> dict:
+def plants(plant_seed: int = 2027) -> dict:
     model = VehicleParams()
-    rng = np.random.default_rng(2027)
+    rng = np.random.default_rng(plant_seed)
     out = {f"drawn_{k}": REALISTIC_UNCERTAINTY.sample(model, rng) for k in range(3)}
     out["mixed_corner"] = replace(model, m11=1.2 * model.m11, m22=0.8 * model.m22, m33=1.2 * model.m33,
                                   X_u=0.8 * model.X_u, X_uu=0.8 * model.X_uu, Y_v=1.2 * model.Y_v,
@@ -45,17 +45,20 @@ def main(argv=None) -> None:
     parser.add_argument("--part", type=int, choices=(0, 1), default=0, help="which half of the plants")
     parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--out", type=Path, default=Path("results/filter_mc_heldout"))
+    parser.add_argument("--seed", type=int, default=424242, help="seeds the starts, the envs and the commands")
+    parser.add_argument("--plant-seed", type=int, default=2027, help="seeds the three drawn plants")
     args = parser.parse_args(argv)
-    names = list(plants())[2 * args.part: 2 * args.part + 2]
+    table = plants(args.plant_seed)
+    names = list(table)[2 * args.part: 2 * args.part + 2]
     rows, start = [], time.perf_counter()
     for name in names:
         for error_name, error in ERRORS.items():
             for current in (None, "drifting"):
                 declared = {"model_uncertainty": REALISTIC_UNCERTAINTY,
                             "measurement_error": REALISTIC_MEASUREMENT_ERROR, "current": current}
-                simulated = {"plant": plants()[name], "model_uncertainty": REALISTIC_UNCERTAINTY,
+                simulated = {"plant": table[name], "model_uncertainty": REALISTIC_UNCERTAINTY,
                              "measurement_error": error, "current": current}
-                row = run_cell("adversarial", "qp", args.episodes, simulated, declared, seed=424242)
+                row = run_cell("adversarial", "qp", args.episodes, simulated, declared, seed=args.seed)
                 row.update(plant=name, error=error_name, current=current or "none")
                 rows.append(row)
                 print(f"{name:14s} {error_name:20s} {row['current']:8s} violating {row['violating_episodes']}/"
@@ -66,7 +69,7 @@ def main(argv=None) -> None:
               f"{r['worst_constraint']:+.4f} | {r['backup_rate']:.4f} |" for r in rows]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"table_{args.part}.md").write_text("\n".join(lines) + f"\n\nCommand: `python -m scripts.monte_carlo_heldout "
-                                                    f"--part {args.part}` ({(time.perf_counter() - start) / 60:.1f} min); "
+                                                    f"--part {args.part} --seed {args.seed} --plant-seed {args.plant_seed}` ({(time.perf_counter() - start) / 60:.1f} min); "
                                                     "adversarial commands, 30 s at dt = 0.05 s.\n")
     (args.out / f"table_{args.part}.json").write_text(json.dumps(rows, indent=1))
 
