@@ -151,3 +151,53 @@ def test_velocity_autopilot_gives_first_order_tracking():
     deriv = state_derivative(s, tau, P)
     assert deriv[3] == pytest.approx(-2.0 * (s[3] - cmd[0]), rel=1e-12)
     assert deriv[5] == pytest.approx(-4.0 * (s[5] - cmd[1]), rel=1e-12)
+
+
+@pytest.mark.parametrize("ops_name", ["scalar", "array", "numba"])
+def test_turned_heading_is_the_sine_and_cosine_of_the_sum(rng, ops_name):
+    """``turn`` (the RK4 stages' headings, the heading between integration steps) against libm's sin and cos of
+    ``psi + angle``: within a few ulps, for the stages' small angles (the series) and for large ones (libm)."""
+    from viable_marine_env.kernel_ops import named_ops
+
+    ops = named_ops(ops_name)
+    if ops_name == "numba" and ops.name != "numba":
+        pytest.skip("numba is not available (VIABLE_MARINE_JIT=0)")
+    psi = rng.uniform(-math.pi, math.pi, 4000)
+    angle = np.concatenate([rng.uniform(-0.1, 0.1, 3000), rng.uniform(-3.0, 3.0, 1000)])
+    angle[:4] = [0.0, 0.1, -0.1, np.nextafter(0.1, 1.0)]  # the series' bounds
+    if ops_name == "array":
+        s, c = ops.turn(np.sin(psi), np.cos(psi), angle)
+    else:
+        s, c = np.array([ops.turn(math.sin(p), math.cos(p), a) for p, a in zip(psi, angle)]).T
+    eps = np.finfo(float).eps
+    # the sum's own rounding: psi + angle is rounded before sin and cos in the reference
+    np.testing.assert_allclose(s, np.sin(psi + angle), rtol=0, atol=8 * eps)
+    np.testing.assert_allclose(c, np.cos(psi + angle), rtol=0, atol=8 * eps)
+
+
+def test_rk4_with_turned_stages_equals_the_textbook_rk4(rng):
+    """The compiled RK4 turns ``sin psi, cos psi`` from stage to stage; the textbook RK4 evaluates (27) at each
+    stage's state. Both give the same step to rounding (1e-15 on states of order 1, 1e-13 leaves room for
+    the few-ulp differences of the stages' trigonometry through ten steps)."""
+    states = rng.normal(size=(200, 6)) * [1, 1, 1, 0.3, 0.1, 0.8]
+    tau = rng.normal(size=(200, 2))
+    current, h = (0.05, 2.5), 0.01
+
+    def textbook(s):
+        f = lambda z: state_derivative(z, tau, P, current)  # noqa: E731
+        k1 = f(s)
+        k2 = f(s + 0.5 * h * k1)
+        k3 = f(s + 0.5 * h * k2)
+        k4 = f(s + h * k3)
+        return s + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+
+    ref, out = states, states
+    for _ in range(10):
+        ref, out = textbook(ref), rk4_step(out, tau, h, P, current)
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-13)
+    compiled = compiled_scalar_ops()
+    if compiled is not None:
+        kernel = make_rk4(P, compiled)
+        cx, cy = current[0] * math.cos(current[1]), current[0] * math.sin(current[1])
+        for s, t, r in zip(states[:50], tau, textbook(states)[:50]):
+            np.testing.assert_allclose(kernel(*s, t[0], t[1], cx, cy, h), r, rtol=0, atol=1e-14)

@@ -137,3 +137,28 @@ def test_batched_sampler_reproduces_one_generator_per_state():
     np.testing.assert_array_equal(each, one_by_one)
     # the generators were left in the same place
     assert rngs_a[3].random() == rngs_b[3].random()
+
+
+def test_goal_distance_is_the_distance_to_the_arc_of_c_inside_k(rng):
+    """The task's goal distance (without trigonometry: along the line of sight when the bearing is within the
+    arc, else to the arc's nearer end) against the nearest of 200,001 points of the arc, for positions all
+    round the target. The sampled arc is at most ``d dtheta / 2`` (1e-6 m) longer a way off."""
+    from viable_marine_env import kernel_ops
+    from viable_marine_env.params import TaskParams
+    from viable_marine_env.task import make_task_kernel
+
+    sensor, task = SensorParams(), TaskParams()
+    x, y = rng.uniform(-3.0, 3.0, 300), rng.uniform(-3.0, 3.0, 300)
+    theta = np.linspace(-sensor.psi_max, sensor.psi_max, 200_001)  # bearings of the arc's points
+    arc_x, arc_y = -task.d * np.cos(theta), -task.d * np.sin(theta)
+    nearest = np.min(np.hypot(x[:, None] - arc_x, y[:, None] - arc_y), axis=1)
+    bound = task.d * (theta[1] - theta[0])
+    psi = np.arctan2(-y, -x)  # facing the target: no heading term
+    for ops in (kernel_ops.ARRAY, kernel_ops.best_scalar_ops()):
+        evaluate = make_task_kernel(sensor, task, 0.05, 1.0, ops)
+        if ops is kernel_ops.ARRAY:
+            distance = evaluate(x, y, psi, 0.0 * x, 0.0 * x, 0.0 * x, 0.0, 0.0)[3]
+        else:
+            distance = np.array([evaluate(a, b, p, 0.0, 0.0, 0.0, 0.0, 0.0)[3] for a, b, p in zip(x, y, psi)])
+        assert np.all(distance <= nearest + 1e-12)
+        assert np.all(distance >= nearest - bound)

@@ -19,39 +19,51 @@ from . import kernel_ops
 from .params import VehicleParams
 
 __all__ = ["state_derivative", "rk4_step", "kinetic_energy", "current_velocity", "make_derivative", "make_rk4",
-           "make_plant_derivative", "make_plant_rk4"]
+           "make_plant_rates", "make_plant_derivative", "make_plant_rk4"]
 
 Derivative = Callable[..., tuple]
 
 
-def make_plant_derivative(ops=kernel_ops.ARRAY, still_water: bool = False) -> Derivative:
-    """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)``,
-    eq. (27) with the vehicle's coefficients as arguments (a plant per vehicle in a batch).
+def make_plant_rates(ops=kernel_ops.ARRAY, still_water: bool = False) -> Derivative:
+    """Build ``rates(sin_psi, cos_psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r,
+    N_rr)``: eq. (27) with the heading given by its sine and cosine (the integrator turns them from stage to
+    stage, :func:`make_plant_rk4`), the vehicle's coefficients as arguments (a plant per vehicle in a batch).
 
     ``(cx, cy) = V_c (cos beta_c, sin beta_c)`` is the current's velocity in G. The Coriolis terms
     ``+m22 v r``, ``-m11 u r`` and ``(m11 - m22) u v`` exchange kinetic energy and create none.
     ``still_water=True`` builds eq. (13) (the current is ignored).
     """
-    sincos = ops.sincos
 
-    def derivative(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
-        s, c = sincos(psi)
+    def rates(s, c, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
         return (
             u * c - v * s + cx,  # (27a)
             u * s + v * c + cy,  # (27b)
             r,  # (27c)
-            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) / m11,  # (27d)
-            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) / m22,  # (27e)
-            ((m11 - m22) * u * v + N_r * r + N_rr * abs(r) * r + tau_r) / m33,  # (27f)
+            (m22 * v * r + X_u * u + X_uu * abs(u) * u + tau_u) * (1.0 / m11),  # (27d)
+            (-m11 * u * r + Y_v * v + Y_vv * abs(v) * v) * (1.0 / m22),  # (27e)
+            ((m11 - m22) * u * v + N_r * r + N_rr * abs(r) * r + tau_r) * (1.0 / m33),  # (27f)
         )
 
-    derivative = ops.jit(derivative)
+    rates = ops.jit(rates)
 
-    def derivative_still_water(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
-                               N_r, N_rr):  # eq. (13): (27) without the current (numba folds the zeros away)
-        return derivative(x, y, psi, u, v, r, tau_u, tau_r, 0.0, 0.0, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+    def rates_still_water(s, c, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
+        # eq. (13): (27) without the current (numba folds the zeros away)
+        return rates(s, c, u, v, r, tau_u, tau_r, 0.0, 0.0, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
 
-    return ops.jit(derivative_still_water) if still_water else derivative
+    return ops.jit(rates_still_water) if still_water else rates
+
+
+def make_plant_derivative(ops=kernel_ops.ARRAY, still_water: bool = False) -> Derivative:
+    """Build ``f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)``,
+    eq. (27) with the vehicle's coefficients as arguments (:func:`make_plant_rates` at ``sin psi, cos psi``).
+    """
+    rates, sincos = make_plant_rates(ops, still_water), ops.sincos
+
+    def derivative(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
+        s, c = sincos(psi)
+        return rates(s, c, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+
+    return ops.jit(derivative)
 
 
 def make_derivative(params: VehicleParams, ops=kernel_ops.ARRAY, still_water: bool = False) -> Derivative:
@@ -68,21 +80,32 @@ def make_derivative(params: VehicleParams, ops=kernel_ops.ARRAY, still_water: bo
     return ops.jit(derivative)
 
 
-def make_plant_rk4(ops=kernel_ops.ARRAY, still_water: bool = False) -> Callable[..., tuple]:
+def make_plant_rk4(ops=kernel_ops.ARRAY, still_water: bool = False, turned: bool = False) -> Callable[..., tuple]:
     """Build ``rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r,
-    N_rr)``: one classical RK4 step of length ``h`` of eq. (27), ``tau`` and the current held."""
-    f = make_plant_derivative(ops, still_water)
+    N_rr)``: one classical RK4 step of length ``h`` of eq. (27), ``tau`` and the current held.
 
-    def rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
+    The stages' headings ``psi + d`` are not passed to sin and cos: their sine and cosine are those of
+    ``psi`` turned by ``d`` (the angle addition formulas, ``d = h r / 2`` is a few mrad, whose sine and
+    cosine a short series gives exactly to rounding): one sin/cos pair per step instead of four, most of
+    the cost of a step. With ``turned=True`` the step takes ``sin psi, cos psi`` too (after ``r``): the
+    caller has them from the previous step's end state (the constraints are checked there).
+    """
+    rates, sincos, turn = make_plant_rates(ops, still_water), ops.sincos, ops.turn
+
+    def rk4_turned(x, y, psi, u, v, r, s, c, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r,
+                   N_rr):
         h2 = 0.5 * h
-        ax, ay, ap, au, av, ar = f(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
-                                   N_r, N_rr)
-        bx, by, bp, bu, bv, br = f(x + h2 * ax, y + h2 * ay, psi + h2 * ap, u + h2 * au, v + h2 * av, r + h2 * ar,
-                                   tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
-        cx_, cy_, cp, cu, cv, cr = f(x + h2 * bx, y + h2 * by, psi + h2 * bp, u + h2 * bu, v + h2 * bv,
-                                     r + h2 * br, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
-        dx, dy, dp, du, dv, dr = f(x + h * cx_, y + h * cy_, psi + h * cp, u + h * cu, v + h * cv, r + h * cr,
-                                   tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+        ax, ay, ap, au, av, ar = rates(s, c, u, v, r, tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
+                                       N_r, N_rr)
+        s_k, c_k = turn(s, c, h2 * ap)
+        bx, by, bp, bu, bv, br = rates(s_k, c_k, u + h2 * au, v + h2 * av, r + h2 * ar,
+                                       tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+        s_k, c_k = turn(s, c, h2 * bp)
+        cx_, cy_, cp, cu, cv, cr = rates(s_k, c_k, u + h2 * bu, v + h2 * bv, r + h2 * br,
+                                         tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+        s_k, c_k = turn(s, c, h * cp)
+        dx, dy, dp, du, dv, dr = rates(s_k, c_k, u + h * cu, v + h * cv, r + h * cr,
+                                       tau_u, tau_r, cx, cy, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
         h6 = h / 6.0
         return (
             x + h6 * (ax + 2.0 * (bx + cx_) + dx),
@@ -92,6 +115,15 @@ def make_plant_rk4(ops=kernel_ops.ARRAY, still_water: bool = False) -> Callable[
             v + h6 * (av + 2.0 * (bv + cv) + dv),
             r + h6 * (ar + 2.0 * (br + cr) + dr),
         )
+
+    rk4_turned = ops.jit(rk4_turned)
+    if turned:
+        return rk4_turned
+
+    def rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr):
+        s, c = sincos(psi)
+        return rk4_turned(x, y, psi, u, v, r, s, c, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu, Y_v, Y_vv,
+                          N_r, N_rr)
 
     return ops.jit(rk4)
 

@@ -44,7 +44,36 @@ def _sincos_array(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return 2.0 * t * inv, (1.0 - t2) * inv
 
 
+#: below this magnitude the Taylor series of :func:`_turn_scalar` is exact to rounding
+_SMALL_ANGLE = 0.1
+_SIN_TAYLOR = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(1, 6))  # x**3 ... x**11
+_COS_TAYLOR = tuple((-1.0) ** k / math.factorial(2 * k) for k in range(1, 6))  # x**2 ... x**10
+
+
+def _turn_scalar(sin: float, cos: float, angle: float) -> tuple[float, float]:
+    """``sin, cos`` of a heading turned by ``angle`` (the angle addition formulas). The integrator turns the
+    heading by ``h r / 2`` per stage (a few mrad): there a short series gives the angle's sine and cosine,
+    several times cheaper than libm's; for ``|angle| <= 0.1`` its first omitted terms (x**13 / 13!,
+    x**12 / 12!) are below 3e-21, far under the rounding of the result."""
+    if abs(angle) <= _SMALL_ANGLE:
+        s1, s2, s3, s4, s5 = _SIN_TAYLOR
+        c1, c2, c3, c4, c5 = _COS_TAYLOR
+        a2 = angle * angle
+        sin_a = angle + angle * a2 * (s1 + a2 * (s2 + a2 * (s3 + a2 * (s4 + a2 * s5))))
+        cos_a = 1.0 + a2 * (c1 + a2 * (c2 + a2 * (c3 + a2 * (c4 + a2 * c5))))
+    else:
+        sin_a, cos_a = math.sin(angle), math.cos(angle)
+    return sin * cos_a + cos * sin_a, cos * cos_a - sin * sin_a
+
+
+def _turn_array(sin: np.ndarray, cos: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    sin_a, cos_a = _sincos_array(angle)
+    return sin * cos_a + cos * sin_a, cos * cos_a - sin * sin_a
+
+
 def _wrap_scalar(angle: float) -> float:
+    if -math.pi < angle <= math.pi:  # the common case, where the formula gives the angle itself
+        return angle
     return angle + _TWO_PI * math.floor((math.pi - angle) / _TWO_PI)
 
 
@@ -53,16 +82,26 @@ def _wrap_array(angle: np.ndarray) -> np.ndarray:
     return angle + _TWO_PI * np.floor((np.pi - angle) / _TWO_PI)
 
 
+def _hypot_scalar(a: float, b: float) -> float:
+    # the lengths here are metres and metres per second: no overflow to guard against, and libm's hypot
+    # costs several times the square root
+    return math.sqrt(a * a + b * b)
+
+
+def _select_scalar(condition: bool, if_true: float, if_false: float) -> float:
+    return if_true if condition else if_false
+
+
 def _no_jit(function):
     return function
 
 
-SCALAR = SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, sincos=_sincos_scalar, clip=_clip_scalar,
-                         wrap=_wrap_scalar, maximum=max, atan2=math.atan2, hypot=math.hypot, jit=_no_jit,
-                         name="scalar")
-ARRAY = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, sincos=_sincos_array, clip=_clip_array,
-                        wrap=_wrap_array, maximum=np.maximum, atan2=np.arctan2, hypot=np.hypot, jit=_no_jit,
-                        name="array")
+SCALAR = SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, sincos=_sincos_scalar, turn=_turn_scalar,
+                         clip=_clip_scalar, wrap=_wrap_scalar, maximum=max, atan2=math.atan2, hypot=_hypot_scalar,
+                         select=_select_scalar, jit=_no_jit, name="scalar")
+ARRAY = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, sincos=_sincos_array, turn=_turn_array,
+                        clip=_clip_array, wrap=_wrap_array, maximum=np.maximum, atan2=np.arctan2, hypot=np.hypot,
+                        select=np.where, jit=_no_jit, name="array")
 
 
 @lru_cache(maxsize=1)
@@ -79,8 +118,9 @@ def compiled_scalar_ops() -> SimpleNamespace | None:
         return None
     jit = numba.njit(cache=False)
     return SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, sincos=jit(_sincos_scalar),
-                           clip=jit(_clip_scalar), wrap=jit(_wrap_scalar), maximum=max, atan2=math.atan2,
-                           hypot=math.hypot, jit=jit, name="numba")
+                           turn=jit(_turn_scalar), clip=jit(_clip_scalar), wrap=jit(_wrap_scalar), maximum=max,
+                           atan2=math.atan2, hypot=jit(_hypot_scalar), select=jit(_select_scalar), jit=jit,
+                           name="numba")
 
 
 def best_scalar_ops() -> SimpleNamespace:

@@ -57,7 +57,8 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
         raise ValueError(f"action_type={action_type!r} is not known: choose one of {ACTION_TYPES}")
     if autopilot not in AUTOPILOTS:
         raise ValueError(f"autopilot={autopilot!r} is not known: choose one of {AUTOPILOTS}")
-    rk4 = make_plant_rk4(ops, still_water)
+    rk4 = make_plant_rk4(ops, still_water, turned=True)
+    sincos, turn = ops.sincos, ops.turn
     allocate = make_allocation(vehicle, ops)
     plant_thrust = make_plant_thrust(ops)
     h = dt / substeps
@@ -72,14 +73,14 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
             return tau_u, tau_r, u_ref, r_ref, i_u, i_r
 
         control = ops.jit(control)
-    constraint_values = make_constraint_kernel(sensor, ops)
+    constraint_values = make_constraint_kernel(sensor, ops, turned=True)
     maximum = ops.maximum
     f_max_model = vehicle.f_max
     n_sub = int(substeps)
 
     @ops.jit
-    def worst(x, y, psi):
-        c1, c2, c3, c4, c5 = constraint_values(x, y, psi)
+    def worst(x, y, psi, s, c):
+        c1, c2, c3, c4, c5 = constraint_values(x, y, psi, s, c)
         return maximum(maximum(maximum(c1, c2), maximum(c3, c4)), c5)
 
     if action_type == "velocity":
@@ -90,18 +91,21 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
             saturated = False
             f_p = f_st = 0.0
             worst_c = -math.inf
+            s, c = sincos(psi)  # then turned with the heading: for K and for the next integration step
             for _ in range(n_sub):
                 tau_u, tau_r, u_ref, r_ref, i_u, i_r = control(u + n_u, v + n_v, r + n_r, u_ref, r_ref, i_u, i_r,
                                                               u_cmd, r_cmd)
                 f_p, f_st, _, _, sat = allocate(tau_u, tau_r)
                 saturated = saturated | sat
                 tau_u, tau_r = plant_thrust(f_p, f_st, l, f_max, e_p, e_st)
-                x, y, psi, u, v, r = rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu,
-                                         Y_v, Y_vv, N_r, N_rr)
+                x, y, psi_next, u, v, r = rk4(x, y, psi, u, v, r, s, c, tau_u, tau_r, cx, cy, h, m11, m22, m33,
+                                              X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+                s, c = turn(s, c, psi_next - psi)
+                psi = psi_next
                 if check_substeps:
-                    worst_c = maximum(worst_c, worst(x, y, psi))
+                    worst_c = maximum(worst_c, worst(x, y, psi, s, c))
             if not check_substeps:
-                worst_c = worst(x, y, psi)
+                worst_c = worst(x, y, psi, s, c)
             return (x, y, psi, u, v, r), (u_ref, r_ref, i_u, i_r), f_p, f_st, saturated, worst_c
 
     else:
@@ -111,13 +115,16 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
             f_p, f_st = a0 * f_max_model, a1 * f_max_model
             tau_u, tau_r = plant_thrust(f_p, f_st, l, f_max, e_p, e_st)
             worst_c = -math.inf
+            s, c = sincos(psi)
             for _ in range(n_sub):
-                x, y, psi, u, v, r = rk4(x, y, psi, u, v, r, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u, X_uu,
-                                         Y_v, Y_vv, N_r, N_rr)
+                x, y, psi_next, u, v, r = rk4(x, y, psi, u, v, r, s, c, tau_u, tau_r, cx, cy, h, m11, m22, m33,
+                                              X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
+                s, c = turn(s, c, psi_next - psi)
+                psi = psi_next
                 if check_substeps:
-                    worst_c = maximum(worst_c, worst(x, y, psi))
+                    worst_c = maximum(worst_c, worst(x, y, psi, s, c))
             if not check_substeps:
-                worst_c = worst(x, y, psi)
+                worst_c = worst(x, y, psi, s, c)
             at_limit = (abs(a0) >= 1.0) | (abs(a1) >= 1.0)  # a thruster held at f_max
             return (x, y, psi, u, v, r), (u_ref, r_ref, i_u, i_r), f_p, f_st, at_limit, worst_c
 

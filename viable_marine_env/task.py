@@ -14,6 +14,7 @@ find it: see docs/training.md, what fails.)
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
@@ -53,16 +54,17 @@ def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: flo
     outputs with ``obs_entries`` of the estimate ``(ex, ..., er)`` and the rest of the true state (what
     an env under measurement error needs, in one call: the estimate's goal distance is not computed).
     """
-    constraint_values = make_constraint_kernel(sensor, ops)
-    sincos, atan2, hypot, wrap, maximum, clip = ops.sincos, ops.atan2, ops.hypot, ops.wrap, ops.maximum, ops.clip
+    constraint_values = make_constraint_kernel(sensor, ops, turned=True)
+    sincos, atan2, hypot, wrap, maximum, select = ops.sincos, ops.atan2, ops.hypot, ops.wrap, ops.maximum, ops.select
     x_d, y_d, _ = task.eta_d
     d, heading_tolerance = task.d, task.heading_tolerance
     arc = sensor.psi_max
+    end_x, end_y = -d * math.cos(arc), d * math.sin(arc)  # the arc's end at bearing +arc is (end_x, -end_y)
 
     @ops.jit
-    def entries(x, y, psi, u, v, r, cx, cy, cons, range_error, heading_error):
-        """The observation's entries of a state whose constraints, range and heading errors are known."""
-        s, c = sincos(psi)
+    def entries(x, y, s, c, u, v, r, cx, cy, cons, range_error, heading_error):
+        """The observation's entries of a pose (``s, c``: its heading's sine and cosine) whose constraints,
+        range and heading errors are known."""
         c1, c2, c3, c4, c5 = cons
         return (x, y, s, c, x - x_d, y - y_d, range_error, heading_error, u, v, r,
                 u * c - v * s + cx, u * s + v * c + cy, c1, c2, c3, c4, c5)
@@ -74,26 +76,33 @@ def make_task_kernel(sensor: SensorParams, task: TaskParams, goal_tolerance: flo
         return hypot(x, y) - d, wrap(psi - bearing), bearing
 
     @ops.jit
-    def assess(x, y, psi):
+    def assess(x, y, psi, s, c):
         """The pose's constraints, worst constraint, range and heading errors, goal distance and goal flag."""
-        cons = constraint_values(x, y, psi)
+        cons = constraint_values(x, y, psi, s, c)
         c1, c2, c3, c4, c5 = cons
         max_c = maximum(maximum(maximum(c1, c2), maximum(c3, c4)), c5)
         range_error, heading_error, bearing = pose_errors(x, y, psi)
-        s_arc, c_arc = sincos(clip(bearing, -arc, arc))  # the nearest point of the arc of C inside K
-        goal_distance = hypot(x + d * c_arc, y + d * s_arc) + heading_weight * abs(heading_error)
+        # the nearest point of the arc of C inside K: on the line of sight (at |range_error|) when the
+        # bearing is within the arc, else the arc's nearer end
+        to_end = hypot(x - end_x, y + select(bearing >= 0.0, end_y, -end_y))
+        to_arc = select(abs(bearing) <= arc, abs(range_error), to_end)
+        goal_distance = to_arc + heading_weight * abs(heading_error)
         in_goal = (abs(range_error) <= goal_tolerance) & (abs(heading_error) <= heading_tolerance)
         return cons, max_c, range_error, heading_error, goal_distance, in_goal
 
     def evaluate(x, y, psi, u, v, r, cx, cy):
-        cons, max_c, range_error, heading_error, goal_distance, in_goal = assess(x, y, psi)
-        obs = entries(x, y, psi, u, v, r, cx, cy, cons, range_error, heading_error)
+        s, c = sincos(psi)
+        cons, max_c, range_error, heading_error, goal_distance, in_goal = assess(x, y, psi, s, c)
+        obs = entries(x, y, s, c, u, v, r, cx, cy, cons, range_error, heading_error)
         return obs, cons, max_c, goal_distance, in_goal
 
     def evaluate_observed(x, y, psi, u, v, r, ex, ey, epsi, eu, ev, er, cx, cy):
-        cons, max_c, _, _, goal_distance, in_goal = assess(x, y, psi)
+        s, c = sincos(psi)
+        cons, max_c, _, _, goal_distance, in_goal = assess(x, y, psi, s, c)
         range_error, heading_error, _ = pose_errors(ex, ey, epsi)
-        obs = entries(ex, ey, epsi, eu, ev, er, cx, cy, constraint_values(ex, ey, epsi), range_error, heading_error)
+        es, ec = sincos(epsi)
+        obs = entries(ex, ey, es, ec, eu, ev, er, cx, cy, constraint_values(ex, ey, epsi, es, ec), range_error,
+                      heading_error)
         return obs, cons, max_c, goal_distance, in_goal
 
     return ops.jit(evaluate_observed if observed else evaluate)

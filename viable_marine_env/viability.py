@@ -68,12 +68,13 @@ def wrap_angle(angle):
     return kernel_ops.ARRAY.wrap(np.asarray(angle, dtype=float))
 
 
-def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callable[..., tuple]:
+def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY, turned: bool = False) -> Callable[..., tuple]:
     """Build ``c(x, y, psi) -> (c1, c2, c3, c4, c5)``: (20a)-(20d) and the domain (floats or arrays).
 
     ``tan(psi -+ alpha)`` and ``1 / cos(psi)`` come from one ``sin psi, cos psi`` pair (the angle
     addition formulas): one trigonometric evaluation for all five constraints, since this runs at
-    every integration step of the env.
+    every integration step of the env. With ``turned=True``: ``c(x, y, psi, sin_psi, cos_psi)``, the pair
+    given (the env's integrator has it).
     """
     sincos, wrap = ops.sincos, ops.wrap
     cos_a, sin_a = math.cos(sensor.alpha), math.sin(sensor.alpha)
@@ -81,8 +82,7 @@ def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callab
     psi_max = sensor.psi_max
     psi_max_sq, inv_2psi_max = psi_max * psi_max, 0.5 / psi_max
 
-    def constraint_values(x, y, psi):
-        s, c = sincos(psi)
+    def constraint_values_turned(x, y, psi, s, c):
         x_sec = x / c
         psi_w = wrap(psi)
         tan_minus = (s * cos_a - c * sin_a) / (c * cos_a + s * sin_a)  # tan(psi - alpha)
@@ -94,6 +94,14 @@ def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callab
             -x_sec - L_max,  # (20d)
             (psi_w * psi_w - psi_max_sq) * inv_2psi_max,  # domain D
         )
+
+    constraint_values_turned = ops.jit(constraint_values_turned)
+    if turned:
+        return constraint_values_turned
+
+    def constraint_values(x, y, psi):
+        s, c = sincos(psi)
+        return constraint_values_turned(x, y, psi, s, c)
 
     return ops.jit(constraint_values)
 
@@ -117,15 +125,18 @@ def make_derivative_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callab
     Every ``c_j`` is affine in ``y`` and in ``x``, so its Hessian has only these two distinct entries.
     The psi-entries of grad c3, grad c4 are ``+-x tan(psi) sec(psi)``: (22b)-(22c) print ``+-x``.
     """
-    constraint_values = make_constraint_kernel(sensor, ops)
-    tan, cos, wrap = ops.tan, ops.cos, ops.wrap
-    alpha, inv_psi_max = sensor.alpha, 1.0 / sensor.psi_max
+    constraint_values = make_constraint_kernel(sensor, ops, turned=True)
+    sincos, wrap = ops.sincos, ops.wrap
+    cos_a, sin_a = math.cos(sensor.alpha), math.sin(sensor.alpha)
+    inv_psi_max = 1.0 / sensor.psi_max
 
     def derivatives(x, y, psi):
-        t1, t2 = tan(psi - alpha), tan(psi + alpha)
+        s, c = sincos(psi)  # every tangent and secant from this pair (the angle addition formulas)
+        t1 = (s * cos_a - c * sin_a) / (c * cos_a + s * sin_a)  # tan(psi - alpha)
+        t2 = (s * cos_a + c * sin_a) / (c * cos_a - s * sin_a)  # tan(psi + alpha)
         s1, s2 = 1.0 + t1 * t1, 1.0 + t2 * t2  # sec^2(psi -+ alpha)
-        sec = 1.0 / cos(psi)
-        tan_psi = tan(psi)
+        sec = 1.0 / c
+        tan_psi = s * sec
         sec_tan = sec * tan_psi
         sec_curv = sec * (tan_psi * tan_psi + sec * sec)  # d2(sec psi)/dpsi2
         rows = (
@@ -135,7 +146,7 @@ def make_derivative_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callab
             (-sec, 0.0, -x * sec_tan, -sec_tan, -x * sec_curv),  # (22c), exact
             (0.0, 0.0, wrap(psi) * inv_psi_max, 0.0, inv_psi_max),  # the domain
         )
-        return constraint_values(x, y, psi), rows
+        return constraint_values(x, y, psi, s, c), rows
 
     return ops.jit(derivatives)
 
@@ -155,15 +166,16 @@ def make_bounded_derivative_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -
     ``rows[j] = (dc/dx, dc/dy, dc/dpsi, d2c/dx dpsi, d2c/dy dpsi, d2c/dpsi2)``: each ``c~_j`` is still affine
     in x and in y (``d2c/dx2 = d2c/dy2 = d2c/dx dy = 0``).
     """
-    sin, cos, wrap = ops.sin, ops.cos, ops.wrap
-    alpha, y_T, L_min, L_max = sensor.alpha, sensor.y_T, sensor.L_min, sensor.L_max
+    sincos, wrap = ops.sincos, ops.wrap
+    cos_a, sin_a = math.cos(sensor.alpha), math.sin(sensor.alpha)
+    y_T, L_min, L_max = sensor.y_T, sensor.L_min, sensor.L_max
     psi_max = sensor.psi_max
     psi_max_sq, inv_psi_max, inv_2psi_max = psi_max * psi_max, 1.0 / psi_max, 0.5 / psi_max
 
     def derivatives(x, y, psi):
-        s1, k1 = sin(psi - alpha), cos(psi - alpha)
-        s2, k2 = sin(psi + alpha), cos(psi + alpha)
-        s0, k0 = sin(psi), cos(psi)
+        s0, k0 = sincos(psi)  # and psi -+ alpha by the angle addition formulas
+        s1, k1 = s0 * cos_a - k0 * sin_a, k0 * cos_a + s0 * sin_a
+        s2, k2 = s0 * cos_a + k0 * sin_a, k0 * cos_a - s0 * sin_a
         psi_w = wrap(psi)
         c1 = (y + y_T) * k1 - x * s1
         c2 = (y_T - y) * k2 + x * s2
