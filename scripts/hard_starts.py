@@ -121,7 +121,7 @@ def success_row(success: np.ndarray, violated: np.ndarray, angle: np.ndarray) ->
 def evaluate_rows(out: Path, starts: np.ndarray, names: list[str]) -> list[dict[str, Any]]:
     """The table's rows: every candidate behind the filter it was trained with (and PPO as the benchmark
     trains it behind the gamma=4 filter), the basin's policy behind both filters, the basin's upper bound."""
-    from viable_marine_env.reachability import CaptureBasin
+    from viable_marine_env.reachability import CaptureBasin, simulate_kinematic
 
     angle = polar_angle_deg(starts)
     basin = CaptureBasin.compute(progress=False)
@@ -148,29 +148,9 @@ def evaluate_rows(out: Path, starts: np.ndarray, names: list[str]) -> list[dict[
     return rows
 
 
-def _kinematic_headings(basin, starts: np.ndarray, dt: float = 0.05, horizon: float = 30.0) -> np.ndarray:
-    """|psi| of the basin's policy on the kinematic model from ``starts`` until G, ``(steps, N)`` (NaN after G)."""
-    from viable_marine_env.reachability import kinematic_arc, in_goal_set
-
-    policy = basin.policy()
-    eta = starts[:, :3].copy()
-    previous = None
-    out = []
-    done = np.zeros(len(eta), bool)
-    for _ in range(int(round(horizon / dt))):
-        done |= in_goal_set(eta, basin.problem)
-        out.append(np.where(done, np.nan, np.abs(eta[:, 2])))
-        if done.all():
-            break
-        previous = policy.command_index(eta, previous)
-        u, r = policy.commands[previous, 0], policy.commands[previous, 1]
-        eta = np.where(done[:, None], eta, kinematic_arc(eta, u, r, 0.0, 0.0, dt))
-    return np.array(out)
-
-
 def diagnose(out: Path, starts: np.ndarray) -> dict[str, Any]:
     """Why the filter stalls the hard starts: on the failing starts above 55 deg, per policy and filter."""
-    from viable_marine_env.reachability import CaptureBasin
+    from viable_marine_env.reachability import CaptureBasin, simulate_kinematic
 
     angle = polar_angle_deg(starts)
     hard = angle >= HARD_ANGLE
@@ -249,7 +229,8 @@ def diagnose(out: Path, starts: np.ndarray) -> dict[str, Any]:
                          "stall_binding_rows": {f"c{j + 1}": float(binding[j] / n_st) for j in range(5)},
                          "stall_nominal_turns_outward": float(outward_push / n_st), "episodes": info})
             # the kinematic basin's own path from the same starts: how much of it lies in the band the filter excludes
-            headings = _kinematic_headings(basin, starts[fail])
+            path = simulate_kinematic(basin.policy(), starts[fail], basin=basin, record=True)["poses"]
+            headings = np.abs(path[:, :, 2])  # NaN once in G
             band = headings > psi_max - gap
             case["kinematic_steps_in_excluded_band"] = float(np.nansum(band) / np.isfinite(headings).sum())
             case["kinematic_episodes_entering_band"] = int(np.any(band, axis=0).sum())

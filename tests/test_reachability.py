@@ -111,6 +111,13 @@ def test_kinematic_simulation_of_a_straight_drive():
     # and on it drives through G into the minimum range (x = -L_min = -0.3 at 2.33 s): it leaves K
     assert out["left_K"][0] and not out["in_goal_end"][0]
     assert out["final"][0, 0] == pytest.approx(-0.3, abs=U_MAX * 0.05)
+    # record=True: the path, one pose per period, straight ahead at U_MAX until G, NaN from then on
+    path = simulate_kinematic(Forward(), np.array([[-1.0, 0.0, 0.0]]), horizon=3.0, dt=0.05, record=True)["poses"]
+    assert path.shape == (61, 1, 3)
+    arrived = int(round(out["time_to_goal"][0] / 0.05))
+    assert np.isfinite(path[:arrived]).all() and np.isnan(path[arrived:]).all()
+    np.testing.assert_allclose(path[:arrived, 0, 0], -1.0 + U_MAX * 0.05 * np.arange(arrived), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(path[:arrived, 0, 1:], 0.0)
 
 
 def test_policy_predict_signature(coarse, starts):

@@ -702,7 +702,7 @@ class ViabilityKernel(_GridResult):
 
 def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, substeps: int = 5,
                        env_or_params=None, current=None, basin: CaptureBasin | None = None,
-                       n_directions: int = 16) -> dict[str, np.ndarray]:
+                       n_directions: int = 16, record: bool = False) -> dict[str, np.ndarray]:
     """Run a policy on the kinematic model (commands held over ``dt``, exact arcs, K checked at substeps).
 
     :param policy: an object with SB3's ``predict`` acting on the env's observation
@@ -715,7 +715,10 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
         among ``n_directions`` that makes ``basin``'s time at the period's end the largest (an adversary
         that knows the command)
     :param basin: the time function the worst current maximises
-    :return: ``reached`` (G entered before leaving K), ``left_K``, ``in_goal_end``, ``time_to_goal``
+    :param record: also return ``poses`` (steps + 1, N, 3): the pose at each control period until G is
+        reached (NaN from then on)
+    :return: ``reached`` (G entered before leaving K), ``left_K``, ``in_goal_end``, ``time_to_goal``, ``final``
+        (the last pose)
     """
     cfg = _config_of(env_or_params)
     eta, _ = _check_states(states)
@@ -740,6 +743,7 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
     state = None
     episode_start = np.ones(n, dtype=bool)
     steps = int(round(horizon / dt))
+    poses = []
     goal_problem = (basin.problem if basin is not None else
                     _problem(cfg, "kinematic", 0.0, (cfg.goal_tolerance, cfg.task.heading_tolerance), 1.0, None,
                              None, 16))
@@ -750,6 +754,8 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
         newly = now_goal & ~reached
         t_goal[newly] = step * dt
         reached |= now_goal
+        if record:
+            poses.append(np.where(reached[:, None], np.nan, eta))
         if step == steps:
             break
         obs = np.stack(obs, axis=-1)
@@ -773,8 +779,10 @@ def simulate_kinematic(policy, states, horizon: float = 30.0, dt: float = 0.05, 
             alive &= ~out
         eta = np.where(alive[:, None], kinematic_arc(eta, u, r, dcx, dcy, dt), eta)
     in_goal_end = in_goal_set(eta, goal_problem) & ~left
-    return {"reached": reached, "left_K": left, "in_goal_end": in_goal_end, "time_to_goal": t_goal,
-            "final": eta}
+    result = {"reached": reached, "left_K": left, "in_goal_end": in_goal_end, "time_to_goal": t_goal, "final": eta}
+    if record:
+        result["poses"] = np.array(poses)
+    return result
 
 
 def kinematic_arc(eta, u, r, cx, cy, tau):
