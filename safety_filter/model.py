@@ -375,23 +375,33 @@ def _row_loop(key: tuple, compiled: bool):
     c5_offset = (psi_max ** 2 - (psi_max - domain_margin) ** 2) / (2.0 * psi_max)
     perturbed = bool(np.any(radii > 0))
 
+    @ops.jit
+    def rows_at(x, y, psi, u, v, r, out):
+        """The J rows at one state: ``out[j] = (A_u, A_r, b, h, c)``; returns the constraints' derivatives."""
+        c, d = derivatives(x, y, psi)
+        sin, cos = sincos(psi)
+        v_dot, v_rad = sway(u, v, r)
+        for j in range(J):
+            g = d[j]
+            c_j = c[j] + (c5_offset if j == 4 else 0.0)
+            A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos, sin, u, v, r, v_dot, v_rad)
+            out[j, 0], out[j, 1], out[j, 2], out[j, 3], out[j, 4] = A_u, A_r, b_j, h_j, c[j]
+        return d, sin, cos
+
     def rows(S, A, b, values, barrier):
         # one loop, every evaluation in scalars: a call per state with array arguments (the earlier helper) cost
         # as much as the rows themselves
         n = S.shape[0]
         tight = np.zeros(J)
         worst = np.zeros(J)
+        here_and_probe = np.empty((2, J, 5))
+        here, probe = here_and_probe[0], here_and_probe[1]
         for i in range(n):
             x, y, psi, u, v, r = S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5]
-            c, d = derivatives(x, y, psi)
-            sin, cos = sincos(psi)
-            v_dot, v_rad = sway(u, v, r)
+            d, sin, cos = rows_at(x, y, psi, u, v, r, here)
             for j in range(J):
-                g = d[j]
-                c_j = c[j] + (c5_offset if j == 4 else 0.0)
-                A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos, sin, u, v, r, v_dot, v_rad)
-                A[i, j, 0], A[i, j, 1], b[i, j] = A_u, A_r, b_j
-                values[i, j], barrier[i, j] = c[j], h_j
+                A[i, j, 0], A[i, j, 1], b[i, j] = here[j, 0], here[j, 1], here[j, 2]
+                values[i, j], barrier[i, j] = here[j, 4], here[j, 3]
             if not perturbed:
                 continue
             for j in range(J):
@@ -417,18 +427,13 @@ def _row_loop(key: tuple, compiled: bool):
                     r_p = r + step if k == 5 else r
                     if k == 2 and not bounded:  # the paper's forms: stay off the poles, where the truth is not
                         psi_p = min(max(psi_p, -psi_edge), psi_edge)
-                    c_p, d_p = derivatives(x_p, y_p, psi_p)
-                    sin_p, cos_p = sincos(psi_p)
-                    v_dot_p, v_rad_p = sway(u_p, v_p, r_p)
+                    rows_at(x_p, y_p, psi_p, u_p, v_p, r_p, probe)
                     for j in range(J):
-                        g = d_p[j]
-                        c_j = c_p[j] + (c5_offset if j == 4 else 0.0)
-                        A_u, A_r, b_j, h_j = row(c_j, g[0], g[1], g[2], g[3], g[4], g[5], cos_p, sin_p, u_p, v_p, r_p,
-                                                 v_dot_p, v_rad_p)
                         if whole_row:
-                            growth = abs(A_u - A[i, j, 0]) * u_max + abs(A_r - A[i, j, 1]) * r_max - (b_j - b[i, j])
+                            growth = (abs(probe[j, 0] - A[i, j, 0]) * u_max + abs(probe[j, 1] - A[i, j, 1]) * r_max
+                                      - (probe[j, 2] - b[i, j]))
                         else:
-                            growth = h_j - barrier[i, j]
+                            growth = probe[j, 3] - barrier[i, j]
                         if growth > worst[j]:
                             worst[j] = growth
                 for j in range(J):
