@@ -83,50 +83,34 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
         c1, c2, c3, c4, c5 = constraint_values(x, y, psi, s, c)
         return maximum(maximum(maximum(c1, c2), maximum(c3, c4)), c5)
 
-    if action_type == "velocity":
+    velocity = action_type == "velocity"  # a constant of the compiled step: the other branch is not compiled
 
-        def step(x, y, psi, u, v, r, a0, a1, cx, cy, u_ref, r_ref, i_u, i_r, n_u, n_v, n_r,
-                 m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr, l, f_max, e_p, e_st):
-            u_cmd, r_cmd = a0 * u_max, a1 * r_max
-            saturated = False
-            f_p = f_st = 0.0
-            worst_c = -math.inf
-            s, c = sincos(psi)  # then turned with the heading: for K and for the next integration step
-            for _ in range(n_sub):
+    def step(x, y, psi, u, v, r, a0, a1, cx, cy, u_ref, r_ref, i_u, i_r, n_u, n_v, n_r,
+             m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr, l, f_max, e_p, e_st):
+        u_cmd, r_cmd = a0 * u_max, a1 * r_max
+        f_p, f_st = a0 * f_max_model, a1 * f_max_model  # the thrust action, held over the period
+        tau_u, tau_r = plant_thrust(f_p, f_st, l, f_max, e_p, e_st)
+        saturated = False
+        worst_c = -math.inf
+        s, c = sincos(psi)  # then turned with the heading: for K and for the next integration step
+        for _ in range(n_sub):
+            if velocity:  # the autopilot's period is the integration step's
                 tau_u, tau_r, u_ref, r_ref, i_u, i_r = control(u + n_u, v + n_v, r + n_r, u_ref, r_ref, i_u, i_r,
                                                               u_cmd, r_cmd)
                 f_p, f_st, _, _, sat = allocate(tau_u, tau_r)
                 saturated = saturated | sat
                 tau_u, tau_r = plant_thrust(f_p, f_st, l, f_max, e_p, e_st)
-                x, y, psi_next, u, v, r = rk4(x, y, psi, u, v, r, s, c, tau_u, tau_r, cx, cy, h, m11, m22, m33,
-                                              X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
-                s, c = turn(s, c, psi_next - psi)
-                psi = psi_next
-                if check_substeps:
-                    worst_c = maximum(worst_c, worst(x, y, psi, s, c))
-            if not check_substeps:
-                worst_c = worst(x, y, psi, s, c)
-            return (x, y, psi, u, v, r), (u_ref, r_ref, i_u, i_r), f_p, f_st, saturated, worst_c
-
-    else:
-
-        def step(x, y, psi, u, v, r, a0, a1, cx, cy, u_ref, r_ref, i_u, i_r, n_u, n_v, n_r,
-                 m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr, l, f_max, e_p, e_st):
-            f_p, f_st = a0 * f_max_model, a1 * f_max_model
-            tau_u, tau_r = plant_thrust(f_p, f_st, l, f_max, e_p, e_st)
-            worst_c = -math.inf
-            s, c = sincos(psi)
-            for _ in range(n_sub):
-                x, y, psi_next, u, v, r = rk4(x, y, psi, u, v, r, s, c, tau_u, tau_r, cx, cy, h, m11, m22, m33,
-                                              X_u, X_uu, Y_v, Y_vv, N_r, N_rr)
-                s, c = turn(s, c, psi_next - psi)
-                psi = psi_next
-                if check_substeps:
-                    worst_c = maximum(worst_c, worst(x, y, psi, s, c))
-            if not check_substeps:
-                worst_c = worst(x, y, psi, s, c)
-            at_limit = (abs(a0) >= 1.0) | (abs(a1) >= 1.0)  # a thruster held at f_max
-            return (x, y, psi, u, v, r), (u_ref, r_ref, i_u, i_r), f_p, f_st, at_limit, worst_c
+            x, y, psi_next, u, v, r = rk4(x, y, psi, u, v, r, s, c, tau_u, tau_r, cx, cy, h, m11, m22, m33, X_u,
+                                          X_uu, Y_v, Y_vv, N_r, N_rr)
+            s, c = turn(s, c, psi_next - psi)
+            psi = psi_next
+            if check_substeps:
+                worst_c = maximum(worst_c, worst(x, y, psi, s, c))
+        if not check_substeps:
+            worst_c = worst(x, y, psi, s, c)
+        if not velocity:
+            saturated = (abs(a0) >= 1.0) | (abs(a1) >= 1.0)  # a thruster held at f_max
+        return (x, y, psi, u, v, r), (u_ref, r_ref, i_u, i_r), f_p, f_st, saturated, worst_c
 
     return ops.jit(step)
 
