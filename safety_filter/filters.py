@@ -44,8 +44,8 @@ from viable_marine_env.viability import viability_constraints
 
 from .model import ConstraintModel, MarineConstraintModel, Rows
 from .qp import (ACTIVE, FEAS_TOL, INACTIVE, INFEASIBLE, MODE_CHECKED, MODE_DIAGNOSE, MODE_FILTER, OSQP_TIGHT,
-                 _NONE_B, _NONE_F, FilterStatus, _triples, check_solver_options, decide, least_violation, meets_rows,
-                 pack_parameters, solve_qpsolvers)
+                 REASON_INVALID, _NONE_B, _NONE_F, FilterStatus, _triples, check_solver_options, decide,
+                 decide_with_scratch, decide_work_size, least_violation, meets_rows, pack_parameters, solve_qpsolvers)
 
 __all__ = ["QPSafetyFilter", "SwitchingFilter", "STATUS_NAMES", "FilterStatus"]
 
@@ -125,6 +125,7 @@ class QPSafetyFilter:
         self._state_dim = getattr(model, "state_dim", 6 if isinstance(model, MarineConstraintModel) else None)
         # the single-state fast path: the exact solver on compiled rows of the marine state (see _filter_one)
         self._single_ok = solver == "exact" and self._state_dim == 6 and hasattr(model, "compiled_rows")
+        self._one = None  # its kernel and scratch, built at the first call (see _single_kernel)
 
     @classmethod
     def from_env(cls, env, solver: str = "exact", *, gamma: float = 1.0, weights=None, current="auto",
@@ -253,26 +254,35 @@ class QPSafetyFilter:
         """One float64 state ``(6,)`` and command ``(2,)``: the compiled call of :func:`_make_single` (the same
         per-state kernels as the batch path, so the same bits), writing into fresh arrays (never a view a later
         call overwrites). None where the general path must decide: no compiled kernel, a non-finite state."""
-        one = self.__dict__.get("_one")
-        if one is None:  # looked up once: the model's parameters are fixed
-            if self._fused_kernel() is None:
-                self._single_ok = False
+        one = self._one
+        if one is None:
+            one = self._single_kernel()
+            if one is None:
                 return None
-            J = len(self.model.row_names)
-            one = self._one = (_make_single(self.model.compiled_rows()), self._par, self.backup == "relaxed",
-                               self._triples, J, 8 + 3 * J, J + 3)
-        kernel, par, relaxed, triples, J, n_f, n_b = one
-        f, flags = np.empty(n_f), np.empty(n_b, _BOOL)
-        code = kernel(state, command, par, relaxed, triples, f, flags)
+        kernel, work, n_f, J, values, barrier, margins = one
+        f, active = np.empty(n_f), np.empty(J, _BOOL)
+        code = kernel(state, command, f, active, work)
         if code < 0:
             return None
-        status, reason = _LABELS[code]
-        v, m = 6 + J, 6 + 2 * J
-        info = {"u_nom": f[4:6], "u_applied": f[2:4], "intervened": flags[J + 2], "status": status,
-                "backup": flags[J + 1], "invalid_command": flags[J], "active_rows": flags[:J], "constraints": f[6:v],
-                "barrier": f[v:m], "margins": f[m:m + J], "correction": f[m + J], "violation": f[m + J + 1],
-                "backup_reason": reason}
-        return f[0:2], info
+        status, reason, intervened, backup, invalid = _LABELS[code]
+        info = {"u_nom": f[_U_NOM], "u_applied": f[_U_APPLIED], "intervened": intervened, "status": status,
+                "backup": backup, "invalid_command": invalid, "active_rows": active, "constraints": f[values],
+                "barrier": f[barrier], "margins": f[margins], "correction": f[_CORRECTION],
+                "violation": f[_VIOLATION] if backup else _NO_VIOLATION, "backup_reason": reason}
+        return f[_W], info
+
+    def _single_kernel(self):
+        """Build (once: the model's parameters are fixed) what :meth:`_filter_one` calls: the kernel of
+        :func:`_make_single`, its scratch, the sizes and slices of its outputs; None without a compiled kernel."""
+        if self._fused_kernel() is None:
+            self._single_ok = False
+            return None
+        J = len(self.model.row_names)
+        kernel = _make_single(self.model.compiled_rows(), tuple(self._par[0].tolist()), self.backup == "relaxed", J)
+        v, m = _ROWS_START + J, _ROWS_START + 2 * J
+        self._one = (kernel, np.empty(_single_work_size(J)), _ROWS_START + 3 * J, J, slice(_ROWS_START, v),
+                     slice(v, m), slice(m, m + J))
+        return self._one
 
     def _fused_kernel(self):
         """The compiled rows + exact solve + backup + diagnostics call, when the model has compiled rows (else
@@ -334,8 +344,13 @@ class _Outputs(NamedTuple):
 #: ``info["backup_reason"]`` by code: the order of :data:`~safety_filter.qp.REASON_NONE` ... ``REASON_INVALID``
 REASON_NAMES = np.array(["", "infeasible", "solver", "invalid_command"])
 _REASON_SCALARS = tuple(REASON_NAMES)  # numpy str scalars, as indexing the labels gives on the batch path
-#: the single-state kernel's ``status + 4 reason`` -> the two labels
-_LABELS = tuple((_STATUS_SCALARS[code & 3] if (code & 3) < 3 else None, _REASON_SCALARS[code >> 2]) for code in range(16))
+#: the single-state kernel's ``status + 4 reason + 16 intervened`` -> ``info``'s status, backup_reason,
+#: intervened, backup and invalid_command, as the batch path gives them (numpy scalars; backup is the status
+#: "backup", invalid_command the reason "invalid_command")
+_LABELS = tuple((_STATUS_SCALARS[code & 3] if (code & 3) < 3 else None, _REASON_SCALARS[(code >> 2) & 3],
+                 np.bool_(code >> 4), np.bool_((code & 3) == _BACKUP), np.bool_((code >> 2) & 3 == REASON_INVALID))
+                for code in range(32))
+_NO_VIOLATION = np.float64(0.0)  # info["violation"] without backup (decide writes 0 there)
 
 
 def _decide_into(out: _Outputs, A, b, w_nom, par, mode: int, relaxed: bool, triples) -> None:
@@ -368,45 +383,64 @@ def _make_fused(rows_kernel):
     return numba.njit(fused)
 
 
-@lru_cache(maxsize=32)
-def _make_single(rows_kernel):
-    """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,), its arrays carved inside from ``f``
-    and ``flags`` (seven arguments instead of twenty-one: the call's overhead is most of a single filter call).
-    The same compiled loop on the same numbers as the batch path, so the same bits.
+#: the single-state kernel's float outputs ``f``: fixed entries first, then the three (J,) row arrays
+_W, _U_APPLIED, _U_NOM, _CORRECTION, _VIOLATION, _ROWS_START = slice(0, 2), slice(2, 4), slice(4, 6), 6, 7, 8
 
-    Writes ``f``: ``w, u_applied, u_nom, values, barrier, margins, correction, violation`` and ``flags``: the
-    active rows, invalid, backup, intervened; returns ``status + 4 reason``, or -1 for a non-finite state (the
-    general path raises) or, with the viable-law backup, a failed solve (the general path runs that law).
+
+@lru_cache(maxsize=32)
+def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
+    """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,): ``single(s, c, f, active, work)``.
+
+    The same compiled loops on the same numbers as the batch path, so the same bits; built for speed, since
+    the call's overhead is most of a single filter call: five arguments (the filter's parameters ``par_values``
+    (:func:`~safety_filter.qp.pack_parameters`), ``relaxed`` and the LP's triples are compiled in), and no
+    allocation (the scratch of the rows and of :func:`~safety_filter.qp.decide_with_scratch` is carved from
+    ``work``, the filter's own buffer of :func:`_single_work_size` float64: the call holds the GIL, so two
+    calls never share it).
+
+    Writes the fresh ``f`` (``8 + 3 J``): ``w, u_applied, u_nom, correction, violation, values, barrier,
+    margins`` and ``active`` (J,): the active rows; returns ``status + 4 reason + 16 intervened`` (the
+    entries of :data:`_LABELS`), or -1 for a non-finite state (the general path raises) or, with the
+    viable-law backup, a failed solve (the general path runs that law).
     """
     import numba
 
     tol = FEAS_TOL
+    par = np.array(par_values, dtype=np.float64).reshape(1, 6)
+    triples = _triples(J + 4)
+    v, m, e = _ROWS_START + J, _ROWS_START + 2 * J, _ROWS_START + 3 * J
+    rows_at, scratch_at = 8, 8 + 3 * J  # work: state, command, then A (J, 2) and b (J), then decide's scratch
+    flags_at = scratch_at + decide_work_size(J)  # then one float64 of int8 codes, one of flags, one placeholder
 
-    def single(s, c, par, relaxed, triples, f, flags):
+    def single(s, c, f, active, work):
         for k in range(6):
             if not np.isfinite(s[k]):
                 return -1
-        J = flags.shape[0] - 3
-        S = np.empty((1, 6))
+        S, w_nom = work[0:6].reshape((1, 6)), work[6:8].reshape((1, 2))
         for k in range(6):
             S[0, k] = s[k]
-        w_nom = np.empty((1, 2))
         w_nom[0, 0], w_nom[0, 1] = c[0], c[1]
-        rows = np.empty(3 * J)
-        A, b = rows[0:2 * J].reshape((1, J, 2)), rows[2 * J:3 * J].reshape((1, J))
-        values, barrier = f[6:6 + J].reshape((1, J)), f[6 + J:6 + 2 * J].reshape((1, J))
+        A, b = work[rows_at:rows_at + 2 * J].reshape((1, J, 2)), work[rows_at + 2 * J:scratch_at].reshape((1, J))
+        values, barrier = f[_ROWS_START:v].reshape((1, J)), f[v:m].reshape((1, J))
         rows_kernel(S, A, b, values, barrier)
-        codes = np.empty(2, dtype=np.int8)
-        none_b, none_f = np.empty((1, 1), dtype=np.bool_), np.empty((1, 1))
-        decide(A, b, w_nom, par, tol, MODE_FILTER, relaxed, triples, f[0:2].reshape((1, 2)), codes[0:1],
-               flags[J:J + 1], flags[J + 1:J + 2], codes[1:2], f[7 + 3 * J:8 + 3 * J], none_b, none_f,
-               f[6 + 2 * J:6 + 3 * J].reshape((1, J)), flags[0:J].reshape((1, J)), f[6 + 3 * J:7 + 3 * J],
-               flags[J + 2:J + 3], f[4:6].reshape((1, 2)), f[2:4].reshape((1, 2)))
+        codes = work[flags_at:flags_at + 1].view(np.int8)  # status, reason
+        flags = work[flags_at + 1:flags_at + 2].view(np.bool_)  # invalid, backup, intervened, a placeholder
+        none_f, none_b = work[flags_at + 2:flags_at + 3].reshape((1, 1)), flags[3:4].reshape((1, 1))
+        decide_with_scratch(work[scratch_at:flags_at], A, b, w_nom, par, tol, MODE_FILTER, relaxed, triples,
+                            f[_W].reshape((1, 2)), codes[0:1], flags[0:1], flags[1:2], codes[1:2],
+                            f[_VIOLATION:_VIOLATION + 1], none_b, none_f, f[m:e].reshape((1, J)),
+                            active.reshape((1, J)), f[_CORRECTION:_CORRECTION + 1], flags[2:3],
+                            f[_U_NOM].reshape((1, 2)), f[_U_APPLIED].reshape((1, 2)))
         if not (np.isfinite(f[0]) and np.isfinite(f[1])):  # the viable-law backup: the general path runs it
             return -1
-        return codes[0] + 4 * codes[1]
+        return codes[0] + 4 * codes[1] + 16 * flags[2]
 
     return numba.njit(single)
+
+
+def _single_work_size(J: int) -> int:
+    """The float64 scratch of a :func:`_make_single` kernel for J rows."""
+    return 8 + 3 * J + decide_work_size(J) + 3
 
 
 def default_sampled_data_margin(dt: float) -> tuple[float, float]:

@@ -30,7 +30,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = ["QPSolution", "solve_batch", "solve_qpsolvers", "least_violation", "stack_bounds", "meets_rows",
-           "check_solver_options", "decide", "pack_parameters", "FilterStatus", "INACTIVE", "ACTIVE", "INFEASIBLE",
+           "check_solver_options", "decide", "decide_with_scratch", "decide_work_size", "pack_parameters",
+           "FilterStatus", "INACTIVE", "ACTIVE", "INFEASIBLE",
            "OSQP_TIGHT", "ANSWER_TOL"]
 
 
@@ -115,8 +116,25 @@ def _feasible(Az, bz, m, z0, z1, tol):  # pragma: no cover - compiled by numba
 
 
 @_jit
+def decide_work_size(J):  # pragma: no cover - compiled by numba
+    """The number of float64 :func:`decide_with_scratch` needs as scratch for ``J`` rows."""
+    m = J + 4
+    return 10 * m + J + (2 * m + 7) // 8  # eight flags per float64 (the two boolean arrays)
+
+
+@_jit
 def decide(A, b, w_cmd, par, tol, mode, relaxed, triples, w, status, invalid, backup, reason, violation, active_all,
            mult, margins, active, correction, intervened, u_nom, u_applied):  # pragma: no cover - compiled by numba
+    """:func:`decide_with_scratch` with its scratch allocated here (the batch callers: one allocation per call)."""
+    decide_with_scratch(np.empty(decide_work_size(b.shape[1])), A, b, w_cmd, par, tol, mode, relaxed, triples, w,
+                        status, invalid, backup, reason, violation, active_all, mult, margins, active, correction,
+                        intervened, u_nom, u_applied)
+
+
+@_jit
+def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, status, invalid, backup, reason,
+                        violation, active_all, mult, margins, active, correction, intervened, u_nom,
+                        u_applied):  # pragma: no cover - compiled by numba
     """The one compiled loop of the QP, its least-violation LP and the filter's decision, over a batch.
 
     Each problem ``i``: rows ``A[i]`` (J, 2), ``b[i]`` (J,), command ``w_cmd[i]``; ``par`` (1, 6) shared or
@@ -137,20 +155,23 @@ def decide(A, b, w_cmd, par, tol, mode, relaxed, triples, w, status, invalid, ba
       ``margins = b - A w``, ``active`` (slack <= 1e-8 (1 + ||A_j||)), the weighted ``correction`` (0 for an
       invalid command), ``intervened``, and the copies ``u_nom``, ``u_applied``.
 
-    Arrays a mode does not write may be of any size.
+    Arrays a mode does not write may be of any size. ``work`` (float64, C-contiguous, at least
+    :func:`decide_work_size` ``(J)`` long) is the scratch: a caller that decides one problem at a time passes
+    the same buffer each time (an allocation costs as much as a small problem's solve).
     """
     n, J = b.shape
     m = J + 4
-    Az = np.empty((m, 2))
-    bz = np.empty(m)
-    inv = np.empty(m)
-    viol = np.empty(m)
-    act = np.empty(m, dtype=np.bool_)
-    mul = np.empty(m)
-    P = np.empty((m, 3))
-    q = np.empty(m)
-    usable = np.empty(m, dtype=np.bool_)
-    b_rel = np.empty(J)
+    Az = work[0:2 * m].reshape((m, 2))
+    bz = work[2 * m:3 * m]
+    inv = work[3 * m:4 * m]
+    viol = work[4 * m:5 * m]
+    mul = work[5 * m:6 * m]
+    P = work[6 * m:9 * m].reshape((m, 3))
+    q = work[9 * m:10 * m]
+    b_rel = work[10 * m:10 * m + J]
+    flags = work[10 * m + J:decide_work_size(J)].view(np.bool_)
+    act = flags[0:m]
+    usable = flags[m:2 * m]
     K = par.shape[0]
     filtering = mode == MODE_FILTER or mode == MODE_CHECKED
     for i in range(n):
