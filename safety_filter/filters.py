@@ -409,28 +409,28 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
     par = np.array(par_values, dtype=np.float64).reshape(1, 6)
     triples = _triples(J + 4)
     v, m, e = _ROWS_START + J, _ROWS_START + 2 * J, _ROWS_START + 3 * J
-    rows_at, scratch_at = 8, 8 + 3 * J  # work: state, command, then A (J, 2) and b (J), then decide's scratch
-    flags_at = scratch_at + decide_work_size(J)  # then one float64 of int8 codes, one of flags, one placeholder
+    # work: A (J, 2) and b (J), then decide's scratch, then one float64 of int8 codes (status, reason), one of
+    # flags (invalid, backup, intervened and a placeholder) and one placeholder
+    scratch_at = 3 * J
+    codes_at = scratch_at + decide_work_size(J)
+
+    borrowed = _borrowed_view()
 
     def single(s, c, f, active, work):
+        s, c, f, active, work = borrowed(s), borrowed(c), borrowed(f), borrowed(active), borrowed(work)
         for k in range(6):
             if not np.isfinite(s[k]):
                 return -1
-        S, w_nom = work[0:6].reshape((1, 6)), work[6:8].reshape((1, 2))
-        for k in range(6):
-            S[0, k] = s[k]
-        w_nom[0, 0], w_nom[0, 1] = c[0], c[1]
-        A, b = work[rows_at:rows_at + 2 * J].reshape((1, J, 2)), work[rows_at + 2 * J:scratch_at].reshape((1, J))
-        values, barrier = f[_ROWS_START:v].reshape((1, J)), f[v:m].reshape((1, J))
-        rows_kernel(S, A, b, values, barrier)
-        codes = work[flags_at:flags_at + 1].view(np.int8)  # status, reason
-        flags = work[flags_at + 1:flags_at + 2].view(np.bool_)  # invalid, backup, intervened, a placeholder
-        none_f, none_b = work[flags_at + 2:flags_at + 3].reshape((1, 1)), flags[3:4].reshape((1, 1))
-        decide_with_scratch(work[scratch_at:flags_at], A, b, w_nom, par, tol, MODE_FILTER, relaxed, triples,
-                            f[_W].reshape((1, 2)), codes[0:1], flags[0:1], flags[1:2], codes[1:2],
-                            f[_VIOLATION:_VIOLATION + 1], none_b, none_f, f[m:e].reshape((1, J)),
-                            active.reshape((1, J)), f[_CORRECTION:_CORRECTION + 1], flags[2:3],
-                            f[_U_NOM].reshape((1, 2)), f[_U_APPLIED].reshape((1, 2)))
+        # (1, n) views by s[None, :] (a reshape costs a call each): A alone needs one
+        S, w_nom, A, b = s[None, :], c[None, :], work[0:2 * J].reshape((1, J, 2)), work[None, 2 * J:scratch_at]
+        rows_kernel(S, A, b, f[None, _ROWS_START:v], f[None, v:m])
+        codes = work[codes_at:codes_at + 1].view(np.int8)
+        flags = work[codes_at + 1:codes_at + 2].view(np.bool_)
+        decide_with_scratch(work[scratch_at:codes_at], A, b, w_nom, par, tol, MODE_FILTER, relaxed, triples,
+                            f[None, 0:2], codes[0:1], flags[0:1], flags[1:2], codes[1:2],
+                            f[_VIOLATION:_VIOLATION + 1], flags[None, 3:4], work[None, codes_at + 2:codes_at + 3],
+                            f[None, m:e], active[None, :], f[_CORRECTION:_CORRECTION + 1], flags[2:3],
+                            f[None, 4:6], f[None, 2:4])
         if not (np.isfinite(f[0]) and np.isfinite(f[1])):  # the viable-law backup: the general path runs it
             return -1
         return codes[0] + 4 * codes[1] + 16 * flags[2]
@@ -438,9 +438,35 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
     return numba.njit(single)
 
 
+@lru_cache(maxsize=1)
+def _borrowed_view():
+    """A numba intrinsic: ``borrowed(a)``, the array ``a`` without its reference count (no NRT meminfo).
+
+    numba counts references to an array atomically at each view and call, some fifty times in one
+    :func:`_make_single` call: more time than the rows and the solve together. A borrowed array and its views
+    are not counted; valid only while the caller holds ``a`` (the arguments of a call, for that call).
+    """
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def borrowed(typingctx, array):
+        def codegen(context, builder, signature, args):
+            source = context.make_array(array)(context, builder, value=args[0])
+            view = context.make_array(array)(context, builder)
+            cgutils.copy_struct(view, source)
+            view.meminfo = cgutils.get_null_value(view.meminfo.type)
+            view.parent = cgutils.get_null_value(view.parent.type)
+            return view._getvalue()
+
+        return array(array), codegen
+
+    return borrowed
+
+
 def _single_work_size(J: int) -> int:
     """The float64 scratch of a :func:`_make_single` kernel for J rows."""
-    return 8 + 3 * J + decide_work_size(J) + 3
+    return 3 * J + decide_work_size(J) + 3
 
 
 def default_sampled_data_margin(dt: float) -> tuple[float, float]:

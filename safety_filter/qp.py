@@ -107,10 +107,10 @@ REASON_NONE, REASON_INFEASIBLE, REASON_SOLVER, REASON_INVALID = 0, 1, 2, 3
 
 
 @_jit
-def _feasible(Az, bz, m, z0, z1, tol):  # pragma: no cover - compiled by numba
+def _feasible(Az0, Az1, bz, m, z0, z1, tol):  # pragma: no cover - compiled by numba
     """Whether the point (z0, z1) meets every normalised row."""
     for q in range(m):
-        if Az[q, 0] * z0 + Az[q, 1] * z1 - bz[q] > tol:
+        if Az0[q] * z0 + Az1[q] * z1 - bz[q] > tol:
             return False
     return True
 
@@ -161,13 +161,11 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
     """
     n, J = b.shape
     m = J + 4
-    Az = work[0:2 * m].reshape((m, 2))
-    bz = work[2 * m:3 * m]
-    inv = work[3 * m:4 * m]
-    viol = work[4 * m:5 * m]
-    mul = work[5 * m:6 * m]
-    P = work[6 * m:9 * m].reshape((m, 3))
-    q = work[9 * m:10 * m]
+    # the scratch as 1-d slices (a reshape would cost a call per decision): Az0, Az1 the unit rows in z,
+    # P0, P1, P2 the LP's planes in (w0, w1, t)
+    Az0, Az1, bz, inv = work[0:m], work[m:2 * m], work[2 * m:3 * m], work[3 * m:4 * m]
+    viol, mul, q = work[4 * m:5 * m], work[5 * m:6 * m], work[6 * m:7 * m]
+    P0, P1, P2 = work[7 * m:8 * m], work[8 * m:9 * m], work[9 * m:10 * m]
     b_rel = work[10 * m:10 * m + J]
     flags = work[10 * m + J:decide_work_size(J)].view(np.bool_)
     act = flags[0:m]
@@ -209,7 +207,7 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
                         norm = np.sqrt(a0 * a0 + a1 * a1)
                         # a constant row (0 w <= b: always or never) by the row's own length, as the LP decides
                         if j < J and np.sqrt(A[i, j, 0] * A[i, j, 0] + A[i, j, 1] * A[i, j, 1]) <= _ZERO_ROW:
-                            Az[j, 0] = Az[j, 1] = 0.0
+                            Az0[j] = Az1[j] = 0.0
                             inv[j] = 0.0
                             if bj >= -tol:
                                 bz[j] = np.inf
@@ -217,7 +215,7 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
                                 bz[j] = -np.inf
                                 never = True
                         else:
-                            Az[j, 0], Az[j, 1] = a0 / norm, a1 / norm
+                            Az0[j], Az1[j] = a0 / norm, a1 / norm
                             bz[j] = bj / norm
                             inv[j] = 1.0 / norm
                     for j in range(m):
@@ -229,7 +227,7 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
                     if not never:
                         feasible = True  # stage 0: the command itself
                         for j in range(m):
-                            viol[j] = Az[j, 0] * z0 + Az[j, 1] * z1 - bz[j]
+                            viol[j] = Az0[j] * z0 + Az1[j] * z1 - bz[j]
                             if viol[j] > tol:
                                 feasible = False
                         if feasible:
@@ -239,8 +237,8 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
                             for j in range(m):  # stage 1: one violated row
                                 if viol[j] <= tol or not np.isfinite(viol[j]):
                                     continue
-                                p0, p1 = z0 - viol[j] * Az[j, 0], z1 - viol[j] * Az[j, 1]
-                                if _feasible(Az, bz, m, p0, p1, tol):
+                                p0, p1 = z0 - viol[j] * Az0[j], z1 - viol[j] * Az1[j]
+                                if _feasible(Az0, Az1, bz, m, p0, p1, tol):
                                     w0, w1 = p0 / s0, p1 / s1
                                     st = _ACTIVE
                                     act[j] = True
@@ -253,18 +251,18 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
                                 for kk in range(j + 1, m):
                                     if not np.isfinite(bz[kk]):
                                         continue
-                                    det = Az[j, 0] * Az[kk, 1] - Az[j, 1] * Az[kk, 0]
+                                    det = Az0[j] * Az1[kk] - Az1[j] * Az0[kk]
                                     if abs(det) <= 1e-12:
                                         continue
                                     dinv = 1.0 / det
-                                    v0 = (bz[j] * Az[kk, 1] - bz[kk] * Az[j, 1]) * dinv
-                                    v1 = (Az[j, 0] * bz[kk] - Az[kk, 0] * bz[j]) * dinv
+                                    v0 = (bz[j] * Az1[kk] - bz[kk] * Az1[j]) * dinv
+                                    v1 = (Az0[j] * bz[kk] - Az0[kk] * bz[j]) * dinv
                                     d0, d1 = z0 - v0, z1 - v1
-                                    l1 = (d0 * Az[kk, 1] - d1 * Az[kk, 0]) * dinv
-                                    l2 = (Az[j, 0] * d1 - Az[j, 1] * d0) * dinv
+                                    l1 = (d0 * Az1[kk] - d1 * Az0[kk]) * dinv
+                                    l2 = (Az0[j] * d1 - Az1[j] * d0) * dinv
                                     if l1 < -tol or l2 < -tol:
                                         continue
-                                    if _feasible(Az, bz, m, v0, v1, tol):
+                                    if _feasible(Az0, Az1, bz, m, v0, v1, tol):
                                         w0, w1 = v0 / s0, v1 / s1
                                         st = _ACTIVE
                                         act[j] = act[kk] = True
@@ -288,24 +286,24 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
                     norm = np.sqrt(a0 * a0 + a1 * a1)
                     usable[j] = norm > _ZERO_ROW
                     rn = 1.0 / norm if usable[j] else 0.0
-                    P[j, 0], P[j, 1], P[j, 2] = a0 * rn, a1 * rn, -1.0
+                    P0[j], P1[j], P2[j] = a0 * rn, a1 * rn, -1.0
                     q[j] = b[i, j] * rn if usable[j] else np.inf
                 for j in range(J, m):
                     usable[j] = True
-                    P[j, 0] = P[j, 1] = P[j, 2] = 0.0
-                P[J, 0], q[J] = 1.0, hi0
-                P[J + 1, 0], q[J + 1] = -1.0, -lo0
-                P[J + 2, 1], q[J + 2] = 1.0, hi1
-                P[J + 3, 1], q[J + 3] = -1.0, -lo1
+                    P0[j] = P1[j] = P2[j] = 0.0
+                P0[J], q[J] = 1.0, hi0
+                P0[J + 1], q[J + 1] = -1.0, -lo0
+                P1[J + 2], q[J + 2] = 1.0, hi1
+                P1[J + 3], q[J + 3] = -1.0, -lo1
                 best_t = np.inf
                 best0 = best1 = 0.0
                 for r in range(triples.shape[0]):
                     ia, ib, ic = triples[r, 0], triples[r, 1], triples[r, 2]
                     if not (usable[ia] and usable[ib] and usable[ic]):
                         continue
-                    a00, a01, a02 = P[ia, 0], P[ia, 1], P[ia, 2]
-                    a10, a11, a12 = P[ib, 0], P[ib, 1], P[ib, 2]
-                    a20, a21, a22 = P[ic, 0], P[ic, 1], P[ic, 2]
+                    a00, a01, a02 = P0[ia], P1[ia], P2[ia]
+                    a10, a11, a12 = P0[ib], P1[ib], P2[ib]
+                    a20, a21, a22 = P0[ic], P1[ic], P2[ic]
                     e00 = a11 * a22 - a12 * a21
                     e01 = a12 * a20 - a10 * a22
                     e02 = a10 * a21 - a11 * a20
@@ -320,7 +318,7 @@ def decide_with_scratch(work, A, b, w_cmd, par, tol, mode, relaxed, triples, w, 
                         continue
                     feasible = True
                     for kk in range(m):
-                        if usable[kk] and P[kk, 0] * x0 + P[kk, 1] * x1 + P[kk, 2] * x2 - q[kk] > 1e-9 * (1.0 + abs(q[kk])):
+                        if usable[kk] and P0[kk] * x0 + P1[kk] * x1 + P2[kk] * x2 - q[kk] > 1e-9 * (1.0 + abs(q[kk])):
                             feasible = False
                             break
                     if feasible:
