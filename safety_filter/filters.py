@@ -194,7 +194,8 @@ class QPSafetyFilter:
 
         :return: the viable command (same shape as ``command``) and the diagnostics
         """
-        if (type(state) is _ND and type(command) is _ND and state.shape == (6,) and command.shape == (2,)
+        # one float64 state and command (the kernel checks the shapes: cheaper there than here)
+        if (type(state) is _ND and type(command) is _ND and state.ndim == 1 and command.ndim == 1
                 and state.dtype is _F64 and command.dtype is _F64 and self._single_ok):
             fast = self._filter_one(state, command)  # None: a case the general path decides (and raises on)
             if fast is not None:
@@ -253,7 +254,8 @@ class QPSafetyFilter:
     def _filter_one(self, state: np.ndarray, command: np.ndarray):
         """One float64 state ``(6,)`` and command ``(2,)``: the compiled call of :func:`_make_single` (the same
         per-state kernels as the batch path, so the same bits), writing into fresh arrays (never a view a later
-        call overwrites). None where the general path must decide: no compiled kernel, a non-finite state."""
+        call overwrites). None where the general path must decide: no compiled kernel, a wrong shape, a non-finite
+        state."""
         one = self._one
         if one is None:
             one = self._single_kernel()
@@ -400,8 +402,9 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
 
     Writes the fresh ``f`` (``8 + 3 J``): ``w, u_applied, u_nom, correction, violation, values, barrier,
     margins`` and ``active`` (J,): the active rows; returns ``status + 4 reason + 16 intervened`` (the
-    entries of :data:`_LABELS`), or -1 for a non-finite state (the general path raises) or, with the
-    viable-law backup, a failed solve (the general path runs that law).
+    entries of :data:`_LABELS`), or -1 for a state not of shape (6,) or not finite, or a command not of shape
+    (2,) (the general path raises), or, with the viable-law backup, a failed solve (the general path runs
+    that law).
     """
     import numba
 
@@ -417,6 +420,8 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
     borrowed = _borrowed_view()
 
     def single(s, c, f, active, work):
+        if s.shape[0] != 6 or c.shape[0] != 2:
+            return -1
         s, c, f, active, work = borrowed(s), borrowed(c), borrowed(f), borrowed(active), borrowed(work)
         for k in range(6):
             if not np.isfinite(s[k]):
