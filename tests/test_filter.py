@@ -119,13 +119,15 @@ def test_fused_compiled_filter_equals_the_step_by_step_filter(current, monkeypat
             np.testing.assert_array_equal(info_fast[key], info_ref[key], err_msg=key)
 
 
-@pytest.mark.parametrize("env_kwargs", [{}, {"current": "random"}, {"uncertainty": "realistic"}])
-def test_single_state_fast_path_equals_the_step_by_step_filter(env_kwargs, monkeypatch):
+@pytest.mark.parametrize("env_kwargs, filter_kwargs", [({}, {}), ({"current": "random"}, {}),
+                                                        ({"uncertainty": "realistic"}, {}),
+                                                        ({}, {"backup": "viable_law"}), ({}, {"weights": (3.0, 0.5)})])
+def test_single_state_fast_path_equals_the_step_by_step_filter(env_kwargs, filter_kwargs, monkeypatch):
     """One state (6,) and command (2,) (the compiled single-state call): the same bits, types and keys as row 0
-    of the step-by-step path, the general path's answers where it falls back (NaN command, infeasible rows),
-    and results that a later call does not overwrite."""
+    of the step-by-step path, the general path's answers where it falls back (NaN command, infeasible rows,
+    the viable-law backup), and results that a later call does not overwrite."""
     try:
-        flt = QPSafetyFilter.from_env(gym.make("ViableMarine-v0", **env_kwargs))
+        flt = QPSafetyFilter.from_env(gym.make("ViableMarine-v0", **env_kwargs), **filter_kwargs)
     except TypeError:
         pytest.skip(f"the env does not take {env_kwargs}")
     if flt._fused_kernel() is None:
@@ -156,6 +158,31 @@ def test_single_state_fast_path_equals_the_step_by_step_filter(env_kwargs, monke
     assert info["u_applied"][0] != 99.0  # the returned command and the diagnostics' copy are distinct arrays
     with pytest.raises(ValueError, match="finite"):
         flt.filter(np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0]), np.zeros(2))
+
+
+def test_single_state_fast_path_takes_any_float64_layout_and_refuses_wrong_shapes():
+    """Strided and read-only inputs give the bits of contiguous ones; a state or command of the wrong length gets
+    the general path's error (the compiled call checks the shapes)."""
+    flt = QPSafetyFilter.from_env(gym.make("ViableMarine-v0"))
+    states, commands = _states(50, seed=6)
+    commands *= 1.3
+    for s, c in zip(states, commands):
+        w, info = flt.filter(s, c)
+        strided_s, strided_c = np.repeat(s, 2)[::2], np.repeat(c, 3)[::3]
+        frozen_s, frozen_c = s.copy(), c.copy()
+        frozen_s.flags.writeable = frozen_c.flags.writeable = False
+        for other in (flt.filter(strided_s, strided_c), flt.filter(frozen_s, frozen_c)):
+            np.testing.assert_array_equal(other[0], w)
+            for key in INFO_KEYS:
+                np.testing.assert_array_equal(other[1][key], info[key], err_msg=key)
+    with pytest.raises(ValueError, match="state must have 6 entries"):
+        flt.filter(np.zeros(7), np.zeros(2))
+    with pytest.raises(ValueError, match="state must have 6 entries"):
+        flt.filter(np.zeros(5), np.zeros(2))
+    with pytest.raises(ValueError, match="shapes"):
+        flt.filter(np.zeros(6), np.zeros(3))
+    with pytest.raises(ValueError, match="shapes"):
+        flt.filter(np.zeros(6), np.zeros(0))
 
 
 def test_filter_api_single_and_batch_and_fixed_diagnostics():
