@@ -397,8 +397,8 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
     the call's overhead is most of a single filter call: five arguments (the filter's parameters ``par_values``
     (:func:`~safety_filter.qp.pack_parameters`), ``relaxed`` and the LP's triples are compiled in), and no
     allocation (the scratch of the rows and of :func:`~safety_filter.qp.decide_with_scratch` is carved from
-    ``work``, the filter's own buffer of :func:`_single_work_size` float64: the call holds the GIL, so two
-    calls never share it).
+    ``work``, the filter's own buffer of :func:`_single_work_size` float64: the call holds the GIL, so calls
+    of one filter never interleave), and no reference counting (:func:`_borrowed_view`).
 
     Writes the fresh ``f`` (``8 + 3 J``): ``w, u_applied, u_nom, correction, violation, values, barrier,
     margins`` and ``active`` (J,): the active rows; returns ``status + 4 reason + 16 intervened`` (the
@@ -426,16 +426,16 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
         for k in range(6):
             if not np.isfinite(s[k]):
                 return -1
-        # (1, n) views by s[None, :] (a reshape costs a call each): A alone needs one
+        # the (1, n) arrays of the batch loops as views a[None, :] (a reshape costs a call): only A needs one
         S, w_nom, A, b = s[None, :], c[None, :], work[0:2 * J].reshape((1, J, 2)), work[None, 2 * J:scratch_at]
         rows_kernel(S, A, b, f[None, _ROWS_START:v], f[None, v:m])
         codes = work[codes_at:codes_at + 1].view(np.int8)
         flags = work[codes_at + 1:codes_at + 2].view(np.bool_)
         decide_with_scratch(work[scratch_at:codes_at], A, b, w_nom, par, tol, MODE_FILTER, relaxed, triples,
-                            f[None, 0:2], codes[0:1], flags[0:1], flags[1:2], codes[1:2],
+                            f[None, _W], codes[0:1], flags[0:1], flags[1:2], codes[1:2],
                             f[_VIOLATION:_VIOLATION + 1], flags[None, 3:4], work[None, codes_at + 2:codes_at + 3],
                             f[None, m:e], active[None, :], f[_CORRECTION:_CORRECTION + 1], flags[2:3],
-                            f[None, 4:6], f[None, 2:4])
+                            f[None, _U_NOM], f[None, _U_APPLIED])
         if not (np.isfinite(f[0]) and np.isfinite(f[1])):  # the viable-law backup: the general path runs it
             return -1
         return codes[0] + 4 * codes[1] + 16 * flags[2]

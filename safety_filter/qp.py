@@ -15,9 +15,10 @@ When the polygon is empty, :func:`least_violation` solves the small LP
 the relaxed QP (every row loosened by that least violation) gives the command closest to w_cmd
 among the least-violating ones.
 
-Each method is written once, in one compiled loop, :func:`decide` (the QP, the LP, the filter's decision
-and its diagnostics); :func:`solve_batch` and :func:`least_violation` are that loop in one mode. A numpy
-reference of each lives in ``tests/reference_filter.py``, where it checks this one.
+Each method is written once, in one compiled loop, :func:`decide_with_scratch` (the QP, the LP, the filter's
+decision and its diagnostics; :func:`decide` is that loop with its scratch allocated); :func:`solve_batch` and
+:func:`least_violation` are that loop in one mode. A numpy reference of each lives in
+``tests/reference_filter.py``, where it checks this one.
 """
 
 from __future__ import annotations
