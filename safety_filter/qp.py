@@ -32,8 +32,7 @@ import numpy as np
 
 __all__ = ["QPSolution", "solve_batch", "solve_qpsolvers", "least_violation", "stack_bounds", "meets_rows",
            "check_solver_options", "decide", "decide_with_scratch", "decide_work_size", "pack_parameters",
-           "FilterStatus", "INACTIVE", "ACTIVE", "INFEASIBLE",
-           "OSQP_TIGHT", "ANSWER_TOL"]
+           "FilterStatus", "INACTIVE", "ACTIVE", "INFEASIBLE", "OSQP_TIGHT", "ANSWER_TOL"]
 
 
 class FilterStatus(IntEnum):
