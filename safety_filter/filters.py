@@ -275,14 +275,15 @@ class QPSafetyFilter:
 
     def _single_kernel(self):
         """Build (once: the model's parameters are fixed) what :meth:`_filter_one` calls: the kernel of
-        :func:`_make_single`, its scratch, the sizes and slices of its outputs; None without a compiled kernel."""
+        :func:`_make_single`, its work buffer (the parameters and the scratch), the sizes and slices of its outputs;
+        None without a compiled kernel."""
         if self._fused_kernel() is None:
             self._single_ok = False
             return None
         J = len(self.model.row_names)
-        kernel = _make_single(self.model.compiled_rows(), tuple(self._par[0].tolist()), self.backup == "relaxed", J)
+        work = _single_work(self._par, self.backup == "relaxed", J)
         v, m = _ROWS_START + J, _ROWS_START + 2 * J
-        self._one = (kernel, np.empty(_single_work_size(J)), _ROWS_START + 3 * J, J, slice(_ROWS_START, v),
+        self._one = (_make_single(self.model.compiled_rows(), J), work, _ROWS_START + 3 * J, J, slice(_ROWS_START, v),
                      slice(v, m), slice(m, m + J))
         return self._one
 
@@ -390,15 +391,14 @@ _W, _U_APPLIED, _U_NOM, _CORRECTION, _VIOLATION, _ROWS_START = slice(0, 2), slic
 
 
 @lru_cache(maxsize=32)
-def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
+def _make_single(rows_kernel, J: int):
     """:func:`_make_fused` for one state ``s`` (6,) and command ``c`` (2,): ``single(s, c, f, active, work)``.
 
     The same compiled loops on the same numbers as the batch path, so the same bits; built for speed, since
-    the call's overhead is most of a single filter call: five arguments (the filter's parameters ``par_values``
-    (:func:`~safety_filter.qp.pack_parameters`), ``relaxed`` and the LP's triples are compiled in), and no
-    allocation (the scratch of the rows and of :func:`~safety_filter.qp.decide_with_scratch` is carved from
-    ``work``, the filter's own buffer of :func:`_single_work_size` float64: the call holds the GIL, so calls
-    of one filter never interleave), and no reference counting (:func:`_borrowed_view`).
+    the call's overhead is most of a single filter call: five arguments (the filter's parameters and its
+    scratch in one buffer ``work`` of :func:`_single_work`), no allocation (the scratch of the rows and of
+    :func:`~safety_filter.qp.decide_with_scratch` is carved from ``work``: the call holds the GIL, so calls
+    of one filter never interleave) and no reference counting (:func:`_borrowed_view`).
 
     Writes the fresh ``f`` (``8 + 3 J``): ``w, u_applied, u_nom, correction, violation, values, barrier,
     margins`` and ``active`` (J,): the active rows; returns ``status + 4 reason + 16 intervened`` (the
@@ -409,14 +409,9 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
     import numba
 
     tol = FEAS_TOL
-    par = np.array(par_values, dtype=np.float64).reshape(1, 6)
     triples = _triples(J + 4)
     v, m, e = _ROWS_START + J, _ROWS_START + 2 * J, _ROWS_START + 3 * J
-    # work: A (J, 2) and b (J), then decide's scratch, then one float64 of int8 codes (status, reason), one of
-    # flags (invalid, backup, intervened and a placeholder) and one placeholder
-    scratch_at = 3 * J
-    codes_at = scratch_at + decide_work_size(J)
-
+    rows_at, scratch_at, codes_at = _single_work_layout(J)
     borrowed = _borrowed_view()
 
     def single(s, c, f, active, work):
@@ -426,8 +421,10 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
         for k in range(6):
             if not np.isfinite(s[k]):
                 return -1
+        par, relaxed = work[None, 0:6], work[6] != 0.0
         # the (1, n) arrays of the batch loops as views a[None, :] (a reshape costs a call): only A needs one
-        S, w_nom, A, b = s[None, :], c[None, :], work[0:2 * J].reshape((1, J, 2)), work[None, 2 * J:scratch_at]
+        S, w_nom = s[None, :], c[None, :]
+        A, b = work[rows_at:rows_at + 2 * J].reshape((1, J, 2)), work[None, rows_at + 2 * J:scratch_at]
         rows_kernel(S, A, b, f[None, _ROWS_START:v], f[None, v:m])
         codes = work[codes_at:codes_at + 1].view(np.int8)
         flags = work[codes_at + 1:codes_at + 2].view(np.bool_)
@@ -441,6 +438,23 @@ def _make_single(rows_kernel, par_values: tuple, relaxed: bool, J: int):
         return codes[0] + 4 * codes[1] + 16 * flags[2]
 
     return numba.njit(single)
+
+
+def _single_work_layout(J: int) -> tuple[int, int, int]:
+    """Where a :func:`_make_single` kernel's ``work`` holds A (J, 2) and b (J), decide's scratch, and the
+    codes; before them the parameters (6) and the relaxed flag, after them one float64 of int8 codes (status,
+    reason), one of flags (invalid, backup, intervened, a placeholder) and a placeholder."""
+    rows_at = 7
+    scratch_at = rows_at + 3 * J
+    return rows_at, scratch_at, scratch_at + decide_work_size(J)
+
+
+def _single_work(par: np.ndarray, relaxed: bool, J: int) -> np.ndarray:
+    """A filter's ``work`` for its :func:`_make_single` kernel: its parameters ``par`` (1, 6) and ``relaxed``,
+    then the kernel's scratch."""
+    work = np.zeros(_single_work_layout(J)[2] + 3)
+    work[0:6], work[6] = par[0], float(relaxed)
+    return work
 
 
 @lru_cache(maxsize=1)
@@ -467,11 +481,6 @@ def _borrowed_view():
         return array(array), codegen
 
     return borrowed
-
-
-def _single_work_size(J: int) -> int:
-    """The float64 scratch of a :func:`_make_single` kernel for J rows."""
-    return 3 * J + decide_work_size(J) + 3
 
 
 def default_sampled_data_margin(dt: float) -> tuple[float, float]:
