@@ -411,7 +411,7 @@ def _make_single(rows_kernel, J: int):
     tol = FEAS_TOL
     triples = _triples(J + 4)
     v, m, e = _ROWS_START + J, _ROWS_START + 2 * J, _ROWS_START + 3 * J
-    rows_at, scratch_at, codes_at = _single_work_layout(J)
+    rows_at, scratch_at, codes_at, _ = _single_work_layout(J)
     borrowed = _borrowed_view()
 
     def single(s, c, f, active, work):
@@ -440,19 +440,20 @@ def _make_single(rows_kernel, J: int):
     return numba.njit(single)
 
 
-def _single_work_layout(J: int) -> tuple[int, int, int]:
-    """Where a :func:`_make_single` kernel's ``work`` holds A (J, 2) and b (J), decide's scratch, and the
-    codes; before them the parameters (6) and the relaxed flag, after them one float64 of int8 codes (status,
+def _single_work_layout(J: int) -> tuple[int, int, int, int]:
+    """Where a :func:`_make_single` kernel's ``work`` holds A (J, 2) and b (J), decide's scratch and the codes,
+    and its size: first the parameters (6) and the relaxed flag, last one float64 of int8 codes (status,
     reason), one of flags (invalid, backup, intervened, a placeholder) and a placeholder."""
     rows_at = 7
     scratch_at = rows_at + 3 * J
-    return rows_at, scratch_at, scratch_at + decide_work_size(J)
+    codes_at = scratch_at + decide_work_size(J)
+    return rows_at, scratch_at, codes_at, codes_at + 3
 
 
 def _single_work(par: np.ndarray, relaxed: bool, J: int) -> np.ndarray:
     """A filter's ``work`` for its :func:`_make_single` kernel: its parameters ``par`` (1, 6) and ``relaxed``,
     then the kernel's scratch."""
-    work = np.zeros(_single_work_layout(J)[2] + 3)
+    work = np.zeros(_single_work_layout(J)[3])
     work[0:6], work[6] = par[0], float(relaxed)
     return work
 
