@@ -2,8 +2,8 @@
 and behind the filter), one filter call (against the same call with OSQP), batched solves, and PPO training
 with and without the filter in the loop (still water, and ``uncertainty="realistic"`` with the robust filter).
 
-    python -m scripts.bench_speed --out results/speed            # about 15 minutes (2 cores)
-    python -m scripts.bench_speed --quick                        # a smaller budget, about 3 minutes
+    python -m scripts.bench_speed --out results/speed            # about 8 minutes (2 cores)
+    python -m scripts.bench_speed --quick                        # a smaller budget, about a minute
     python -m scripts.bench_speed --vector-only --quick          # the native vector env's rows only
 
 Machines here are shared and noisy: read the ratios (measured in the same run), not the absolute times.
@@ -32,6 +32,13 @@ def _median_time(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t)
     return float(np.median(times))
+
+
+def _each(fn, items) -> None:
+    """``fn(item)`` for each item, every result dropped at once: a rollout copies what it keeps (SB3's buffer,
+    a list of floats), so the step is measured, not the allocator's growth under results kept alive."""
+    for item in items:
+        fn(item)
 
 
 def env_step_times(steps: int, repeats: int) -> dict:
@@ -95,13 +102,15 @@ def vector_throughput(sizes, budget: int, repeats: int, sync_sizes) -> dict:
         env.reset(seed=0)
         env.step(actions[0])
         run = actions[: max(5, min(steps, 20_000))]  # at small N each step costs Python: a shorter run suffices
-        out[f"native N={n}"] = n * len(run) / _median_time(lambda env=env, run=run: [env.step(a) for a in run],
-                                                           repeats)
+        out[f"native N={n}"] = n * len(run) / _median_time(lambda env=env, run=run: _each(env.step, run), repeats)
+        if n == 1024:  # the same steps with every step's outputs kept alive (a list of them), for comparison
+            out[f"native N={n} kept"] = n * len(run) / _median_time(lambda env=env, run=run: [env.step(a) for a in run],
+                                                                    repeats)
         if n in sync_sizes:
             sync = gym.vector.SyncVectorEnv([lambda: gym.make("ViableMarine-v0") for _ in range(n)])
             sync.reset(seed=0)
             short = actions[: max(3, steps // 10)]
-            out[f"SyncVectorEnv N={n}"] = n * len(short) / _median_time(lambda: [sync.step(a) for a in short], repeats)
+            out[f"SyncVectorEnv N={n}"] = n * len(short) / _median_time(lambda: _each(sync.step, short), repeats)
     return out
 
 
@@ -146,6 +155,10 @@ def _vector_rows(v: dict) -> list[str]:
         sync = v.get(f"SyncVectorEnv N={n}")
         lines.append(f"| native vector env, N = {n} | {v[f'native N={n}']:,.0f} steps/s | "
                      + (f"{v[f'native N={n}'] / sync:.0f}x SyncVectorEnv ({sync:,.0f} steps/s) |" if sync else " |"))
+    if "native N=1024 kept" in v:
+        lines.append(f"| native vector env, N = 1024, every step's outputs kept alive (a list of the steps) | "
+                     f"{v['native N=1024 kept']:,.0f} steps/s | {v['native N=1024 kept'] / v['native N=1024']:.2f}x "
+                     f"the steps whose outputs are dropped |")
     alone, whole = v["step loop alone N=1024 [s per vehicle-step]"], v["whole step N=1024 [s per vehicle-step]"]
     lines.append(f"| native vector env N = 1024, CPU time: the compiled step loop alone / the whole step "
                  f"({v['episodes ended per step N=1024']:.1f} sub-envs restart per step) | "
@@ -175,7 +188,7 @@ def filtered_vector_throughput(sizes, budget: int, repeats: int) -> dict:
         for r in range(repeats):
             for label, env in ((("bare", bare), ("filtered", filtered)) if r % 2 == 0
                                else (("filtered", filtered), ("bare", bare))):
-                times[label].append(_median_time(lambda env=env: [env.step(a) for a in actions], 1))
+                times[label].append(_median_time(lambda env=env: _each(env.step, actions), 1))
         out[f"vector env N={n}"] = n * steps / float(np.median(times["bare"]))
         out[f"filtered vector env N={n}"] = n * steps / float(np.median(times["filtered"]))
     return out
@@ -206,8 +219,12 @@ def single_filter_call(calls: int, repeats: int) -> dict:
             pairs = list(zip(states, commands))[:count]
             with quiet_c_stdout():  # OSQP's C code prints "Polishing not needed" whatever its verbosity
                 flt.filter(states[0], commands[0])
-                out[f"one filter call {label} [s]"] = _median_time(lambda: [flt.filter(s, c) for s, c in pairs],
-                                                                   repeats) / count
+
+                def calls(flt=flt, pairs=pairs):  # each result dropped (see _each)
+                    for s, c in pairs:
+                        flt.filter(s, c)
+
+                out[f"one filter call {label} [s]"] = _median_time(calls, repeats) / count
     return out
 
 
