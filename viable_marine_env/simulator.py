@@ -88,8 +88,11 @@ def make_step_kernel(vehicle: VehicleParams, sensor: SensorParams, *, dt: float,
     def step(x, y, psi, u, v, r, a0, a1, cx, cy, u_ref, r_ref, i_u, i_r, n_u, n_v, n_r,
              m11, m22, m33, X_u, X_uu, Y_v, Y_vv, N_r, N_rr, l, f_max, e_p, e_st):
         u_cmd, r_cmd = a0 * u_max, a1 * r_max
-        f_p, f_st = a0 * f_max_model, a1 * f_max_model  # the thrust action, held over the period
-        tau_u, tau_r = plant_thrust(f_p, f_st, l, f_max, e_p, e_st)
+        if velocity:  # the autopilot sets the forces at each integration step
+            f_p = f_st = tau_u = tau_r = 0.0
+        else:  # the thrust action, held over the period
+            f_p, f_st = a0 * f_max_model, a1 * f_max_model
+            tau_u, tau_r = plant_thrust(f_p, f_st, l, f_max, e_p, e_st)
         saturated = False
         worst_c = -math.inf
         s, c = sincos(psi)  # then turned with the heading: for K and for the next integration step

@@ -68,6 +68,17 @@ def wrap_angle(angle):
     return kernel_ops.ARRAY.wrap(np.asarray(angle, dtype=float))
 
 
+def _make_edge_tangents(sensor: SensorParams, ops) -> Callable[..., tuple]:
+    """``tangents(sin_psi, cos_psi) -> (tan(psi - alpha), tan(psi + alpha))`` by the angle addition formulas: the
+    slopes of the field of view's edges in (20a)-(20b), without a trigonometric call."""
+    cos_a, sin_a = math.cos(sensor.alpha), math.sin(sensor.alpha)
+
+    def tangents(s, c):
+        return (s * cos_a - c * sin_a) / (c * cos_a + s * sin_a), (s * cos_a + c * sin_a) / (c * cos_a - s * sin_a)
+
+    return ops.jit(tangents)
+
+
 def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY, turned: bool = False) -> Callable[..., tuple]:
     """Build ``c(x, y, psi) -> (c1, c2, c3, c4, c5)``: (20a)-(20d) and the domain (floats or arrays).
 
@@ -77,7 +88,7 @@ def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY, turned: b
     given (the env's integrator has it).
     """
     sincos, wrap = ops.sincos, ops.wrap
-    cos_a, sin_a = math.cos(sensor.alpha), math.sin(sensor.alpha)
+    tangents = _make_edge_tangents(sensor, ops)
     y_T, L_min, L_max = sensor.y_T, sensor.L_min, sensor.L_max
     psi_max = sensor.psi_max
     psi_max_sq, inv_2psi_max = psi_max * psi_max, 0.5 / psi_max
@@ -85,8 +96,7 @@ def make_constraint_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY, turned: b
     def constraint_values_turned(x, y, psi, s, c):
         x_sec = x / c
         psi_w = wrap(psi)
-        tan_minus = (s * cos_a - c * sin_a) / (c * cos_a + s * sin_a)  # tan(psi - alpha)
-        tan_plus = (s * cos_a + c * sin_a) / (c * cos_a - s * sin_a)  # tan(psi + alpha)
+        tan_minus, tan_plus = tangents(s, c)  # tan(psi -+ alpha)
         return (
             y - x * tan_minus + y_T,  # (20a)
             y_T - y + x * tan_plus,  # (20b)
@@ -127,13 +137,12 @@ def make_derivative_kernel(sensor: SensorParams, ops=kernel_ops.ARRAY) -> Callab
     """
     constraint_values = make_constraint_kernel(sensor, ops, turned=True)
     sincos, wrap = ops.sincos, ops.wrap
-    cos_a, sin_a = math.cos(sensor.alpha), math.sin(sensor.alpha)
+    tangents = _make_edge_tangents(sensor, ops)
     inv_psi_max = 1.0 / sensor.psi_max
 
     def derivatives(x, y, psi):
         s, c = sincos(psi)  # every tangent and secant from this pair (the angle addition formulas)
-        t1 = (s * cos_a - c * sin_a) / (c * cos_a + s * sin_a)  # tan(psi - alpha)
-        t2 = (s * cos_a + c * sin_a) / (c * cos_a - s * sin_a)  # tan(psi + alpha)
+        t1, t2 = tangents(s, c)  # tan(psi -+ alpha)
         s1, s2 = 1.0 + t1 * t1, 1.0 + t2 * t2  # sec^2(psi -+ alpha)
         sec = 1.0 / c
         tan_psi = s * sec
